@@ -1,0 +1,14 @@
+# acrobot: thesis epsilon 0.13 (chapter 6). Every key is a field of tsdl_torch.config.DkNNConfig.
+env: acrobot
+n_episodes: 100
+seed: 0
+epsilon: 0.13
+weighting: proportional
+directed: true
+standardize: false
+k: 5
+gamma: 0.99
+k_landmark: 5
+methods: [tsdl, l2]
+test_episodes: 10
+test_seed: 10000

@@ -1,0 +1,14 @@
+# catcher: thesis epsilon 0.19 (chapter 6). Every key is a field of tsdl_torch.config.DkNNConfig.
+env: catcher
+n_episodes: 100
+seed: 0
+epsilon: 0.19
+weighting: proportional
+directed: true
+standardize: false
+k: 5
+gamma: 0.99
+k_landmark: 5
+methods: [tsdl, l2]
+test_episodes: 20
+test_seed: 10000

@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+import tsdl_torch as T
+from conftest import make_batch
+
+
+def good(n=4, d=2):
+    rng = np.random.default_rng(0)
+    return dict(observations=rng.normal(size=(n, d)), actions=np.arange(n) % 2,
+                rewards=rng.normal(size=n), next_observations=rng.normal(size=(n, d)),
+                terminated=np.zeros(n, bool), truncated=np.zeros(n, bool))
+
+
+@pytest.mark.parametrize("field,value,match", [
+    ("observations", np.array([[np.nan, 0.0]] * 4), "observations must be finite"),
+    ("next_observations", np.array([[np.inf, 0.0]] * 4), "next_observations must be finite"),
+    ("rewards", np.array([0.0, np.nan, 0, 0]), "rewards must be finite"),
+    ("observations", np.zeros((3, 2)), "same length|shape"),
+    ("actions", np.array([0, 1, 0]), r"actions must have shape \(4,\)"),
+    ("actions", np.array([0.0, 1.5, 0, 1]), "actions must be integers; entry 1 is 1.5"),
+    ("actions", np.array([0, -1, 0, 1]), "actions must be >= 0; got -1"),
+    ("actions", np.array(["a", "b", "c", "d"]), "actions must be numeric"),
+    ("terminated", np.array([0, 2, 0, 0]), "terminated must be booleans"),
+    ("observations", np.zeros(4), r"observations must have shape \(n, d\)"),
+])
+def test_bad_inputs_name_the_field(field, value, match):
+    kw = good()
+    kw[field] = value
+    with pytest.raises(ValueError, match=match):
+        T.Transitions(**kw)
+
+
+def test_out_of_range_action_and_empty_batch():
+    kw = good()
+    with pytest.raises(ValueError, match=r"actions must be in \[0, 1\].*got 3"):
+        T.Transitions(**{**kw, "actions": np.array([0, 1, 3, 0])}, n_actions=2)
+    empty = {k: v[:0] for k, v in good().items()}
+    with pytest.raises(ValueError, match="observations"):
+        T.Transitions(**empty)
+
+
+def test_integral_floats_and_01_flags_are_accepted():
+    kw = good()
+    t = T.Transitions(**{**kw, "actions": np.array([0.0, 1.0, 1.0, 0.0]),
+                         "terminated": np.array([0, 1, 0, 0])})
+    assert t.actions.dtype == np.int64 and t.terminated.dtype == bool and t.n_actions == 2
+
+
+def test_save_load_round_trip(tmp_path):
+    t = T.Transitions(**good(), n_actions=3, episodes=np.array([0, 0, 1, 1]))
+    t.save(tmp_path / "b.npz")
+    u = T.Transitions.load(tmp_path / "b.npz")
+    for f in ("observations", "actions", "rewards", "next_observations", "terminated", "truncated",
+              "episodes"):
+        np.testing.assert_array_equal(getattr(t, f), getattr(u, f))
+    assert u.n_actions == 3 and u.n_episodes == 2
+    assert [p.name for p in tmp_path.iterdir()] == ["b.npz"]  # no temporary left behind
+
+
+def test_load_rejects_other_files(tmp_path):
+    np.savez(tmp_path / "x.npz", a=np.zeros(3))
+    with pytest.raises(ValueError, match="not a Transitions file"):
+        T.Transitions.load(tmp_path / "x.npz")
+    (tmp_path / "y.npz").write_bytes(b"garbage")
+    with pytest.raises(ValueError, match="cannot read transitions"):
+        T.Transitions.load(tmp_path / "y.npz")
+
+
+def test_collect_is_reproducible_and_well_formed():
+    a = T.collect("tsdl/CartPole-v0", 5, seed=3)
+    b = T.collect("tsdl/CartPole-v0", 5, seed=3)
+    c = T.collect("tsdl/CartPole-v0", 5, seed=4)
+    np.testing.assert_array_equal(a.observations, b.observations)
+    np.testing.assert_array_equal(a.actions, b.actions)
+    assert not np.array_equal(a.observations[:5], c.observations[:5])
+    assert a.n_episodes == 5 and a.n_actions == 2
+    ends = a.terminated | a.truncated
+    assert ends.sum() == 5 and ends[-1]
+    # consecutive transitions chain inside an episode
+    inside = ~ends[:-1]
+    np.testing.assert_array_equal(a.next_observations[:-1][inside], a.observations[1:][inside])
+    with pytest.raises(ValueError, match="n_episodes"):
+        T.collect("tsdl/CartPole-v0", 0, seed=0)
+
+
+def test_make_batch_helper_shapes():
+    t = make_batch([0, 1], [0, 0], [1, 2])
+    assert t.observations.shape == (2, 1)

@@ -1,0 +1,158 @@
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from scipy.sparse.csgraph import dijkstra
+
+import tsdl_torch as T
+from tsdl_torch._search import bounded_knn
+from conftest import bfs_counts, grid_batch, make_batch
+from test_graph import random_walks
+
+
+def check_against_bfs(batch, dist):
+    states = np.unique(np.concatenate([batch.observations, batch.next_observations]), axis=0)
+    D = dist.pairwise(states, states)
+    for i, s in enumerate(states):
+        counts = bfs_counts(batch, s)
+        expected = [counts.get(tuple(t), np.inf) for t in states]
+        np.testing.assert_array_equal(D[i], expected)
+    return states, D
+
+
+def test_maze_with_wall_graph_equals_bfs_and_l2_underestimates():
+    # a 5x5 grid with a wall at x=2 from y=0 to y=3: going from (1,0) to (3,0) means a detour
+    wall = [(2, y) for y in range(4)]
+    batch = grid_batch(5, 5, wall)
+    g = T.TSDLGraph.build(batch, epsilon=0.5)  # cells are 1 apart: no epsilon-edges
+    states, D = check_against_bfs(batch, T.GraphDistance(g))
+    i, j = (np.flatnonzero((states == p).all(1))[0] for p in ([1, 0], [3, 0]))
+    assert D[i, j] == 10  # up 4, across 2, down 4
+    assert T.L2Distance().pairwise(states[[i]], states[[j]])[0, 0] == 2  # through the wall
+
+
+def test_one_way_teleport_is_asymmetric_and_l2_overestimates():
+    # a corridor 0..9; "left" at cell 0 teleports to cell 9, one way
+    obs, act, nxt = [], [], []
+    for x in range(10):
+        obs += [[x], [x]]
+        act += [0, 1]
+        nxt += [[9] if x == 0 else [x - 1], [min(x + 1, 9)]]
+    batch = make_batch(obs, act, nxt)
+    g = T.TSDLGraph.build(batch, epsilon=0.5)
+    states, D = check_against_bfs(batch, T.GraphDistance(g))
+    assert D[0, 9] == 1 and D[9, 0] == 9
+    assert T.L2Distance().pairwise([[0.0]], [[9.0]])[0, 0] == 9
+
+
+def reference_knn(g, targets_nodes, k):
+    """All-pairs reference: full Dijkstra rows sorted by (distance, node, target)."""
+    D = dijkstra(g.adjacency_, directed=True)
+    order_t = np.lexsort((np.arange(len(targets_nodes)), targets_nodes))
+    out = []
+    for s in range(g.n_nodes):
+        d = D[s, targets_nodes[order_t]]
+        o = np.argsort(d, kind="stable")[:k]
+        out.append((d[o], order_t[o]))
+    return out
+
+
+@pytest.mark.parametrize("weighting,directed", [("proportional", True), ("binary", False)])
+def test_bounded_search_matches_all_pairs_reference(rng, weighting, directed):
+    batch = random_walks(rng, n_walks=25, steps=15)
+    g = T.TSDLGraph.build(batch, 0.12, weighting=weighting, directed=directed)
+    dist = T.GraphDistance(g)
+    for a in range(3):
+        samples = np.flatnonzero(batch.actions == a)
+        index = dist.index(batch.observations[samples])
+        nodes = g.node_of(batch.observations[samples])
+        k = 7
+        d, i = index.query(g.states_, k)
+        for s, (rd, ri) in enumerate(reference_knn(g, nodes, k)):
+            finite = np.isfinite(rd)
+            if not finite.any():  # a dead end: answered by the landmark extension instead
+                continue
+            np.testing.assert_array_equal(i[s][:finite.sum()], ri[finite])
+            np.testing.assert_array_equal(d[s][:finite.sum()], rd[finite])
+            assert (i[s][finite.sum():] == -1).all() and np.isinf(d[s][finite.sum():]).all()
+
+
+def test_kernel_on_random_graph_with_unreachable_nodes(rng):
+    n = 300
+    u = rng.integers(0, n, 1500)
+    v = rng.integers(0, n, 1500)
+    w = rng.uniform(0.1, 2.0, 1500)
+    a = sp.csr_matrix((w, (u, v)), shape=(n, n))
+    a.sum_duplicates()
+    a.data = np.minimum(a.data, 2.0)
+    targets = rng.choice(n, 40, replace=False)
+    tptr = np.zeros(n + 1, np.int64)
+    order = np.argsort(targets, kind="stable")
+    np.cumsum(np.bincount(targets, minlength=n), out=tptr[1:])
+    k = 5
+    d, i = bounded_knn(a.indptr.astype(np.int64), a.indices.astype(np.int64), a.data,
+                       np.arange(n), tptr, order.astype(np.int64), k, 4)
+    D = dijkstra(a, directed=True)[:, targets]
+    for s in range(n):
+        ref = np.lexsort((np.arange(40), targets, D[s]))[:k]
+        fin = np.isfinite(D[s][ref])
+        np.testing.assert_array_equal(i[s][fin], ref[fin])
+        np.testing.assert_allclose(d[s][fin], D[s][ref][fin], rtol=0, atol=0)
+        assert (i[s][~fin] == -1).all()
+
+
+def test_landmark_extension_formula(rng):
+    batch = random_walks(rng, n_walks=20, steps=10)
+    g = T.TSDLGraph.build(batch, 0.12)
+    dist = T.GraphDistance(g, k_landmark=4)
+    novel = rng.uniform(-1, 1, (6, 2))
+    D_all = dijkstra(g.adjacency_, directed=True)
+    P = dist.pairwise(novel, g.states_)
+    for q in range(len(novel)):
+        d2 = np.linalg.norm(g.states_ - novel[q], axis=1)
+        nn = np.argsort(d2)[:4]
+        off = d2[nn] / d2[nn].max()
+        expected = (off[:, None] + D_all[nn]).min(axis=0)
+        np.testing.assert_allclose(P[q], expected)
+    # k-nearest through the index agrees with pairwise
+    samples = np.flatnonzero(batch.actions == 0)
+    d, i = dist.index(batch.observations[samples]).query(novel, 3)
+    ref = dist.pairwise(novel, batch.observations[samples])
+    for q in range(len(novel)):
+        np.testing.assert_allclose(d[q], np.sort(ref[q])[:3])
+        np.testing.assert_allclose(ref[q][i[q]], d[q])
+
+
+def test_pairwise_observed_is_exact_and_zero_on_the_diagonal(rng):
+    batch = random_walks(rng, n_walks=10, steps=10)
+    g = T.TSDLGraph.build(batch, 0.12)
+    dist = T.GraphDistance(g)
+    D = dist.pairwise(g.states_[:50], g.states_)
+    np.testing.assert_array_equal(D, dijkstra(g.adjacency_, directed=True)[:50])
+    novel = rng.uniform(-1, 1, (3, 2))
+    assert np.all(np.diag(dist.pairwise(novel, novel)) == 0)
+    assert (dist.pairwise(g.states_[:5], novel) >= 0).all()
+
+
+def test_l2_index_pads_missing_neighbours():
+    d, i = T.L2Distance().index([[0.0], [2.0]]).query([[0.9]], 3)
+    np.testing.assert_allclose(d[0, :2], [0.9, 1.1])
+    assert i[0].tolist() == [0, 1, -1] and np.isinf(d[0, 2])
+    scaled = T.L2Distance(scale=[2.0]).pairwise([[0.0]], [[4.0]])
+    assert scaled[0, 0] == 2.0
+
+
+def test_distance_bad_inputs():
+    g = T.TSDLGraph.build(make_batch([[0.0, 0.0]], [0], [[1.0, 0.0]]), 0.5)
+    dist = T.GraphDistance(g)
+    with pytest.raises(ValueError, match="X must have 2 features"):
+        dist.pairwise(np.zeros((1, 3)), np.zeros((1, 2)))
+    with pytest.raises(ValueError, match="X must be finite"):
+        dist.pairwise([[np.nan, 0.0]], [[0.0, 0.0]])
+    with pytest.raises(ValueError, match="targets must be observed states"):
+        dist.index([[5.0, 5.0]])
+    with pytest.raises(ValueError, match="k must be >= 1; got 0"):
+        dist.index([[0.0, 0.0]]).query([[0.0, 0.0]], 0)
+    with pytest.raises(ValueError, match="k_landmark must be >= 1"):
+        T.GraphDistance(g, k_landmark=0)
+    with pytest.raises(ValueError, match="scale must be"):
+        T.L2Distance(scale=[0.0])

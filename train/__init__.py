@@ -1,0 +1,1 @@
+"""Thin command-line scripts: parse a config, call the library."""

@@ -1,0 +1,176 @@
+"""The bounded search kernel (numba).
+
+For each source node, Dijkstra runs until ``k`` targets are settled and then stops, so the cost
+depends on the size of the neighbourhood, not on the graph. Scratch arrays are allocated once per
+thread and only the nodes a search touched are reset, so nothing of size N is written per source
+(scipy's ``dijkstra(limit=...)`` writes a dense row of N per source, which is what this avoids).
+
+Ties are broken by node index and then by target index, the same order that sorting the full
+shortest-path row by ``(distance, node, target)`` gives, so results match the all-pairs reference.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(inline="always")
+def _less(hd, hn, i, j):
+    return hd[i] < hd[j] or (hd[i] == hd[j] and hn[i] < hn[j])
+
+
+@njit
+def _push(hd, hn, size, d, n):
+    if size == hd.shape[0]:  # grow: heaps stay small for bounded searches, so this is rare
+        nd = np.empty(2 * size, np.float64)
+        nn = np.empty(2 * size, np.int64)
+        nd[:size] = hd
+        nn[:size] = hn
+        hd, hn = nd, nn
+    i = size
+    hd[i] = d
+    hn[i] = n
+    while i > 0:
+        p = (i - 1) >> 1
+        if _less(hd, hn, i, p):
+            hd[i], hd[p] = hd[p], hd[i]
+            hn[i], hn[p] = hn[p], hn[i]
+            i = p
+        else:
+            break
+    return hd, hn, size + 1
+
+
+@njit
+def _pop(hd, hn, size):
+    d, n = hd[0], hn[0]
+    size -= 1
+    hd[0], hn[0] = hd[size], hn[size]
+    i = 0
+    while True:
+        l = 2 * i + 1
+        if l >= size:
+            break
+        c = l
+        if l + 1 < size and _less(hd, hn, l + 1, l):
+            c = l + 1
+        if _less(hd, hn, c, i):
+            hd[i], hd[c] = hd[c], hd[i]
+            hn[i], hn[c] = hn[c], hn[i]
+            i = c
+        else:
+            break
+    return d, n, size
+
+
+@njit
+def _search(src, indptr, indices, weights, tptr, tidx, k, dist, done, touched, hd, hn,
+            out_d, out_i):
+    """One bounded search from ``src``; fills ``out_d``/``out_i`` (length k); returns heaps."""
+    n_touched = 0
+    dist[src] = 0.0
+    touched[n_touched] = src
+    n_touched += 1
+    size = 0
+    hd, hn, size = _push(hd, hn, size, 0.0, src)
+    found = 0
+    while size > 0 and found < k:
+        d, u, size = _pop(hd, hn, size)
+        if done[u]:
+            continue
+        done[u] = True
+        for t in range(tptr[u], tptr[u + 1]):
+            if found < k:
+                out_d[found] = d
+                out_i[found] = tidx[t]
+                found += 1
+        if found >= k:
+            break
+        for e in range(indptr[u], indptr[u + 1]):
+            v = indices[e]
+            nd = d + weights[e]
+            if nd < dist[v]:
+                if dist[v] == np.inf:
+                    touched[n_touched] = v
+                    n_touched += 1
+                dist[v] = nd
+                hd, hn, size = _push(hd, hn, size, nd, v)
+    for f in range(found, k):
+        out_d[f] = np.inf
+        out_i[f] = -1
+    for j in range(n_touched):  # reset only what this search touched
+        dist[touched[j]] = np.inf
+        done[touched[j]] = False
+    return hd, hn
+
+
+@njit(parallel=True, cache=True)
+def bounded_knn(indptr, indices, weights, sources, tptr, tidx, k, n_chunks):
+    """k nearest targets of every source under shortest-path distance.
+
+    ``tptr``/``tidx`` list the targets located at each node (CSR layout, target ids sorted within a
+    node). Returns ``(dist, idx)`` of shape ``(len(sources), k)``, sorted by distance; missing
+    neighbours (fewer than k reachable targets) are ``inf`` / ``-1``. ``n_chunks`` blocks of
+    sources are shared out over numba's threads (pass a few per thread for balance).
+    """
+    n = indptr.shape[0] - 1
+    m = sources.shape[0]
+    out_d = np.empty((m, k), np.float64)
+    out_i = np.empty((m, k), np.int64)
+    n_chunks = max(1, min(m, n_chunks))
+    for c in prange(n_chunks):
+        dist = np.full(n, np.inf)
+        done = np.zeros(n, np.bool_)
+        touched = np.empty(n, np.int64)
+        hd = np.empty(64, np.float64)
+        hn = np.empty(64, np.int64)
+        for s in range(c * m // n_chunks, (c + 1) * m // n_chunks):
+            hd, hn = _search(sources[s], indptr, indices, weights, tptr, tidx, k, dist, done,
+                             touched, hd, hn, out_d[s], out_i[s])
+    return out_d, out_i
+
+
+@njit(cache=True)
+def merge_landmarks(rows, offsets, table_d, table_i, k):
+    """Landmark extension: top-k of ``min_l (offset_l + d(l, t))`` over targets t.
+
+    ``rows[q, l]`` is the row of landmark l of query q in ``table_d``/``table_i`` (each row the
+    landmark's own sorted top-k), ``offsets[q, l]`` its offset d2(q, l) / d_max. The top-k of the
+    union of the landmarks' top-k lists is the exact top-k of the minimum, since a target in the
+    answer is within the top-k of the landmark that attains its minimum.
+    """
+    nq, nl = rows.shape
+    kk = table_d.shape[1]
+    out_d = np.full((nq, k), np.inf)
+    out_i = np.full((nq, k), -1, np.int64)
+    cand_d = np.empty(nl * kk, np.float64)
+    cand_i = np.empty(nl * kk, np.int64)
+    for q in range(nq):
+        c = 0
+        for l in range(nl):
+            r = rows[q, l]
+            if r < 0:
+                continue
+            for j in range(kk):
+                if table_i[r, j] >= 0:
+                    cand_d[c] = offsets[q, l] + table_d[r, j]
+                    cand_i[c] = table_i[r, j]
+                    c += 1
+        # order by (distance, target) so ties break as in the bounded search
+        order = np.argsort(cand_i[:c], kind="mergesort")
+        order = order[np.argsort(cand_d[:c][order], kind="mergesort")]
+        f = 0
+        for o in order:
+            t = cand_i[o]
+            seen = False
+            for g in range(f):
+                if out_i[q, g] == t:
+                    seen = True
+                    break
+            if not seen:
+                out_d[q, f] = cand_d[o]
+                out_i[q, f] = t
+                f += 1
+                if f == k:
+                    break
+    return out_d, out_i

@@ -1,0 +1,170 @@
+"""Typed config dataclasses, read from YAML and overridden from the command line.
+
+A config is a dataclass whose fields carry their checks in ``metadata``: ``help`` (the documented
+meaning, shown by ``--help``), ``low`` / ``high`` (inclusive bounds, or ``low_open`` for an open
+lower bound) and ``choices``. :func:`load_config` rejects unknown keys, wrong types and values
+out of range with a ``ValueError`` naming the key, the allowed values and the value given.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional
+
+import yaml
+
+
+def _f(default, help, **checks):
+    return field(default=default, metadata=dict(help=help, **checks))
+
+
+@dataclass
+class DkNNConfig:
+    """The main job: random episodes -> TSDL graph -> DkNN (TSDL and L2) -> test episodes."""
+
+    env: str = _f("cartpole", "domain name (cartpole, catcher, acrobot, pendulum, lunarlander) "
+                  "or any gymnasium id with a Discrete action space")
+    n_episodes: int = _f(200, "random training episodes to collect", low=1)
+    seed: int = _f(0, "seed of the training episodes (and of sparsification)", low=0)
+    data: Optional[str] = _f(None, "load the training transitions from this .npz instead of "
+                             "collecting them")
+    epsilon: float = _f(0.25, "radius of the epsilon-neighbourhoods (Algorithm 1)", low=0,
+                        low_open=True)
+    weighting: str = _f("proportional", "edge weights of epsilon-edges",
+                        choices=("proportional", "binary"))
+    directed: bool = _f(True, "keep edges one-way (False: add each edge in both directions)")
+    standardize: bool = _f(False, "divide features by their std before L2 (graph and L2-DkNN)")
+    sparsify_eta: Optional[float] = _f(None, "if set, sparsify the graph with this radius "
+                                       "(Algorithm 2)", low=0, low_open=True)
+    k: int = _f(5, "neighbours per (state, action) in DkNN", low=1)
+    gamma: float = _f(0.99, "discount factor, in [0, 1)", low=0.0, high_open=1.0)
+    k_landmark: int = _f(5, "L2-nearest nodes used by the landmark extension for novel states",
+                         low=1)
+    tol: float = _f(1e-6, "value-iteration stopping tolerance (max-norm change)", low=0,
+                    low_open=True)
+    max_iter: int = _f(10_000, "value-iteration sweep cap", low=1)
+    methods: list = _f(("tsdl", "l2"), "distances to fit DkNN with", choices=("tsdl", "l2"))
+    test_episodes: int = _f(20, "test episodes per policy", low=1)
+    test_seed: int = _f(10_000, "seed of the test episodes", low=0)
+    run_root: str = _f("runs", "folder that receives runs/<env>__dknn__<seed>__<time>/")
+    run_name: Optional[str] = _f(None, "run folder name (default: <env>__dknn__<seed>__<time>)")
+    device: str = _f("cpu", "torch device for neural parts (the exact path runs on the CPU)")
+    progress: bool = _f(True, "show progress bars")
+
+
+def config_fields(cls):
+    return {f.name: f for f in dataclasses.fields(cls)}
+
+
+def _base_type(tp):
+    """(type, optional) of an annotation such as ``Optional[float]`` or ``list``."""
+    if isinstance(tp, str):
+        tp = eval(tp, {"Optional": Optional, "list": list})  # annotations are strings here
+    origin = typing.get_origin(tp)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        return args[0], True
+    return (origin or tp), False
+
+
+def check_value(cls, key, value):
+    """Check and coerce one config value; raises ValueError naming the key."""
+    fields = config_fields(cls)
+    if key not in fields:
+        raise ValueError(f"unknown config key {key!r} for {cls.__name__}; allowed keys: "
+                         f"{sorted(fields)}")
+    f = fields[key]
+    tp, optional = _base_type(f.type)
+    meta = f.metadata
+    if value is None:
+        if optional:
+            return None
+        raise ValueError(f"config key {key!r} must be a {tp.__name__}; got None")
+    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if tp is list and isinstance(value, (str, tuple)):
+        value = [value] if isinstance(value, str) else list(value)
+    if not isinstance(value, tp) or (tp is int and isinstance(value, bool)):
+        raise ValueError(f"config key {key!r} must be of type {tp.__name__}"
+                         f"{' or null' if optional else ''}; got {value!r} "
+                         f"({type(value).__name__})")
+    choices = meta.get("choices")
+    items = value if tp is list else [value]
+    if choices is not None:
+        for v in items:
+            if v not in choices:
+                raise ValueError(f"config key {key!r} must be {'a list of ' if tp is list else ''}"
+                                 f"one of {list(choices)}; got {value!r}")
+    if tp is list and not value:
+        raise ValueError(f"config key {key!r} must not be empty")
+    if tp in (int, float):
+        lo, hi = meta.get("low"), meta.get("high")
+        if lo is not None and (value < lo or (meta.get("low_open") and value == lo)):
+            raise ValueError(f"config key {key!r} must be {'>' if meta.get('low_open') else '>='} "
+                             f"{lo}; got {value!r}")
+        if hi is not None and value > hi:
+            raise ValueError(f"config key {key!r} must be <= {hi}; got {value!r}")
+        if "high_open" in meta and value >= meta["high_open"]:
+            raise ValueError(f"config key {key!r} must be < {meta['high_open']}; got {value!r}")
+    return value
+
+
+def make_config(cls, values):
+    """Build ``cls`` from a dict, checking every key and value."""
+    if not isinstance(values, dict):
+        raise ValueError(f"a {cls.__name__} must be a mapping of keys to values; got "
+                         f"{type(values).__name__}")
+    checked = {k: check_value(cls, k, v) for k, v in values.items()}
+    cfg = cls(**checked)
+    for name, f in config_fields(cls).items():  # defaults go through the same coercion
+        if name not in checked:
+            setattr(cfg, name, check_value(cls, name, getattr(cfg, name)))
+    return cfg
+
+
+def load_config(cls, path=None, overrides=()):
+    """Read a YAML file (optional) and apply ``key=value`` overrides (YAML-parsed values)."""
+    values = {}
+    if path is not None:
+        path = Path(path)
+        if not path.is_file():
+            raise ValueError(f"config file {str(path)!r} does not exist")
+        try:
+            values = yaml.safe_load(path.read_text()) or {}
+        except yaml.YAMLError as exc:
+            raise ValueError(f"config file {str(path)!r} is not valid YAML: {exc}") from exc
+        if not isinstance(values, dict):
+            raise ValueError(f"config file {str(path)!r} must hold a mapping of keys to values")
+    for item in overrides:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise ValueError(f"override {item!r} must have the form key=value")
+        values[key.strip()] = yaml.safe_load(raw) if raw.strip() else None
+    return make_config(cls, values)
+
+
+def config_dict(cfg):
+    return {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(cfg).items()}
+
+
+def parse_args(cls, argv=None, description=None):
+    """CLI for a config dataclass: ``--config FILE``, ``--key value`` and ``key=value`` overrides."""
+    p = argparse.ArgumentParser(description=description or cls.__doc__,
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--config", help="YAML file with config keys")
+    for name, f in config_fields(cls).items():
+        default = f.default if f.default is not dataclasses.MISSING else None
+        p.add_argument(f"--{name.replace('_', '-')}", dest=name, default=None,
+                       help=f"{f.metadata.get('help', '')} (default: {default!r})")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="more overrides")
+    ns = p.parse_args(argv)
+    overrides = [f"{k}={v}" for k, v in vars(ns).items()
+                 if k not in ("config", "overrides") and v is not None]
+    try:
+        return load_config(cls, ns.config, overrides + list(ns.overrides))
+    except ValueError as exc:
+        p.error(str(exc))

@@ -1,0 +1,185 @@
+"""Batches of transitions: validated arrays, ``.npz`` save/load, and random-policy collection."""
+from __future__ import annotations
+
+import numbers
+from pathlib import Path
+
+import numpy as np
+
+from ._checks import check_scalar, check_states
+from ._io import atomic_path
+
+_FIELDS = ("observations", "actions", "rewards", "next_observations", "terminated", "truncated")
+
+
+class Transitions:
+    """A batch of ``N`` transitions ``(s, a, r, s', terminated, truncated)``.
+
+    Parameters
+    ----------
+    observations, next_observations : array of shape (N, d), finite floats
+    actions : array of shape (N,), non-negative integers (integral floats are accepted)
+    rewards : array of shape (N,), finite floats
+    terminated, truncated : array of shape (N,), booleans (0/1 accepted). ``terminated`` means
+        ``s'`` is terminal (DkNN does not bootstrap from it); ``truncated`` means the episode was
+        cut by a time limit after this step (DkNN does bootstrap).
+    n_actions : int, optional
+        Size of the action space; defaults to ``max(actions) + 1``. Actions must be below it.
+    episodes : array of shape (N,), optional
+        Episode index of every transition (``collect`` fills it; it defines held-out trajectories).
+
+    Every array is checked when the batch is made; bad input raises ``ValueError`` naming the
+    field and the offending value.
+    """
+
+    def __init__(self, observations, actions, rewards, next_observations, terminated, truncated,
+                 *, n_actions=None, episodes=None):
+        obs = check_states(observations, "observations")
+        n, d = obs.shape
+        if n == 0:
+            raise ValueError("observations must hold at least one transition; got an empty batch")
+        nxt = check_states(next_observations, "next_observations", dim=d)
+        if len(nxt) != n:
+            raise ValueError(f"next_observations must have the same length as observations ({n}); "
+                             f"got {len(nxt)}")
+        self.observations = obs
+        self.next_observations = nxt
+        self.actions = _int_vector(actions, "actions", n)
+        if (self.actions < 0).any():
+            raise ValueError(f"actions must be >= 0; got {int(self.actions.min())}")
+        if n_actions is None:
+            n_actions = int(self.actions.max()) + 1
+        self.n_actions = check_scalar(n_actions, "n_actions", numbers.Integral, low=1)
+        if (self.actions >= self.n_actions).any():
+            raise ValueError(f"actions must be in [0, {self.n_actions - 1}] (n_actions="
+                             f"{self.n_actions}); got {int(self.actions.max())}")
+        self.rewards = _float_vector(rewards, "rewards", n)
+        self.terminated = _bool_vector(terminated, "terminated", n)
+        self.truncated = _bool_vector(truncated, "truncated", n)
+        self.episodes = None if episodes is None else _int_vector(episodes, "episodes", n)
+
+    def __len__(self):
+        return len(self.actions)
+
+    @property
+    def state_dim(self):
+        return self.observations.shape[1]
+
+    @property
+    def n_episodes(self):
+        if self.episodes is not None:
+            return int(len(np.unique(self.episodes)))
+        return int((self.terminated | self.truncated).sum())
+
+    def __repr__(self):
+        return (f"Transitions(n={len(self)}, state_dim={self.state_dim}, n_actions={self.n_actions}, "
+                f"n_episodes={self.n_episodes})")
+
+    def subset(self, index):
+        """The transitions at ``index`` (a mask or integer array), as a new batch."""
+        index = np.asarray(index)
+        return Transitions(*(getattr(self, f)[index] for f in _FIELDS), n_actions=self.n_actions,
+                           episodes=None if self.episodes is None else self.episodes[index])
+
+    def save(self, path):
+        """Write the batch to ``path`` (``.npz``), atomically."""
+        arrays = {f: getattr(self, f) for f in _FIELDS}
+        arrays["n_actions"] = np.int64(self.n_actions)
+        if self.episodes is not None:
+            arrays["episodes"] = self.episodes
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as fh:  # a file object stops numpy appending a second ".npz"
+                np.savez_compressed(fh, **arrays)
+
+    @classmethod
+    def load(cls, path):
+        """Read a batch written by :meth:`save`; the arrays are validated again."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {f: z[f] for f in z.files}
+        except (OSError, EOFError, ValueError) as exc:  # missing, torn or not an .npz at all
+            raise ValueError(f"cannot read transitions from {path}: {exc}") from exc
+        missing = [f for f in _FIELDS if f not in arrays]
+        if missing:
+            raise ValueError(f"{path} is not a Transitions file: missing {missing}")
+        n_actions = int(arrays.pop("n_actions")) if "n_actions" in arrays else None
+        episodes = arrays.pop("episodes", None)
+        arrays = {f: arrays[f] for f in _FIELDS}
+        return cls(**arrays, n_actions=n_actions, episodes=episodes)
+
+
+def _vector(x, name, n):
+    arr = np.asarray(x)
+    if arr.ndim != 1 or len(arr) != n:
+        raise ValueError(f"{name} must have shape ({n},) like observations; got shape {arr.shape}")
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+        raise ValueError(f"{name} must be numeric; got dtype {arr.dtype}")
+    return arr
+
+
+def _float_vector(x, name, n):
+    arr = _vector(x, name, n).astype(np.float64)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise ValueError(f"{name} must be finite; entry {i} is {arr[i]}")
+    return arr
+
+
+def _int_vector(x, name, n):
+    arr = _vector(x, name, n)
+    if not np.issubdtype(arr.dtype, np.integer):
+        f = arr.astype(np.float64)
+        bad = ~np.isfinite(f) | (f != np.round(f))
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"{name} must be integers; entry {i} is {arr[i].item()!r}")
+    return arr.astype(np.int64)
+
+
+def _bool_vector(x, name, n):
+    arr = _vector(x, name, n)
+    if arr.dtype != bool:
+        bad = (arr != 0) & (arr != 1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"{name} must be booleans (or 0/1); entry {i} is {arr[i].item()!r}")
+    return arr.astype(bool)
+
+
+def collect(env_id, n_episodes, seed, *, progress=False):
+    """Run ``n_episodes`` of a uniform random policy in ``env_id`` and return the transitions.
+
+    Reproducible: the environment is reset with ``seed`` once and the action sampler is seeded
+    with ``seed``, so the same arguments give the same batch.
+    """
+    import gymnasium as gym
+    from tqdm.auto import tqdm
+
+    check_scalar(n_episodes, "n_episodes", numbers.Integral, low=1)
+    check_scalar(seed, "seed", numbers.Integral, low=0)
+    env = gym.make(env_id)
+    if not isinstance(env.action_space, gym.spaces.Discrete):
+        raise ValueError(f"env_id must have a Discrete action space; {env_id} has {env.action_space}")
+    env.action_space.seed(seed)
+    cols = {f: [] for f in _FIELDS}
+    episodes = []
+    obs, _ = env.reset(seed=seed)
+    for ep in tqdm(range(n_episodes), desc=f"collect {env_id}", disable=not progress, leave=False):
+        if ep:
+            obs, _ = env.reset()
+        done = False
+        while not done:
+            a = int(env.action_space.sample())
+            nxt, r, term, trunc, _ = env.step(a)
+            for f, v in zip(_FIELDS, (obs, a, r, nxt, term, trunc)):
+                cols[f].append(v)
+            episodes.append(ep)
+            obs, done = nxt, term or trunc
+    env.close()
+    return Transitions(np.asarray(cols["observations"], dtype=np.float64),
+                       np.asarray(cols["actions"]), np.asarray(cols["rewards"], dtype=np.float64),
+                       np.asarray(cols["next_observations"], dtype=np.float64),
+                       np.asarray(cols["terminated"]), np.asarray(cols["truncated"]),
+                       n_actions=int(env.action_space.n), episodes=np.asarray(episodes))

@@ -1,0 +1,297 @@
+"""The one distance interface, and its exact implementations (L2 and the TSDL graph).
+
+Every distance answers two questions, so that DkNN, the benchmarks and the experiments never ask
+which kind they hold:
+
+* ``pairwise(X, Y)``: the directed distances from each row of X to each row of Y.
+* ``index(targets).query(X, k)``: the k nearest of a fixed set of target states from each query
+  state, with their distances. DkNN builds one index per action over the sample states taken with
+  that action.
+"""
+from __future__ import annotations
+
+import numbers
+
+import numba
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
+from scipy.spatial import cKDTree
+from scipy.spatial.distance import cdist
+
+from ._checks import check_scalar, check_states
+from ._search import bounded_knn, merge_landmarks
+from .graph import TSDLGraph
+
+
+class Distance:
+    """Base class: a (possibly asymmetric) distance between states of dimension ``dim``.
+
+    Subclasses implement :meth:`pairwise` and :meth:`index`.
+    """
+
+    dim = None  # state dimension, when the distance knows it
+
+    def pairwise(self, X, Y):
+        """Directed distances from each row of X to each row of Y.
+
+        Shape:
+            X: ``(n, d)``, Y: ``(m, d)`` -> ``(n, m)``. Unreachable pairs are ``inf``.
+        """
+        raise NotImplementedError
+
+    def index(self, targets):
+        """Prepare k-nearest-target queries over ``targets`` ``(m, d)``; returns a NeighborIndex."""
+        raise NotImplementedError
+
+    def _states(self, X, name):
+        X = np.asarray(X)
+        if X.ndim == 1:
+            X = X[None]
+        return check_states(X, name, dim=self.dim)
+
+
+class NeighborIndex:
+    """k-nearest-target search over a fixed set of targets (made by ``Distance.index``)."""
+
+    n_targets = 0
+
+    def query(self, X, k):
+        """The k nearest targets of each row of X.
+
+        Shape:
+            X: ``(n, d)`` or ``(d,)`` -> ``dist`` ``(n, k)`` float, ``idx`` ``(n, k)`` int, each row
+            sorted by distance. Where fewer than k targets are reachable the row is padded with
+            ``inf`` / ``-1``.
+        """
+        raise NotImplementedError
+
+
+def _check_k(k):
+    return check_scalar(k, "k", numbers.Integral, low=1)
+
+
+class L2Distance(Distance):
+    """Ambient L2 distance, optionally on scaled features (``x / scale``); symmetric."""
+
+    def __init__(self, scale=None):
+        self.scale = None if scale is None else np.asarray(scale, dtype=np.float64)
+        if self.scale is not None:
+            if self.scale.ndim != 1 or not np.all(np.isfinite(self.scale)) or np.any(self.scale <= 0):
+                raise ValueError(f"scale must be a 1-D array of positive finite numbers; got {scale!r}")
+            self.dim = len(self.scale)
+
+    def _z(self, X, name):
+        X = self._states(X, name)
+        return X if self.scale is None else X / self.scale
+
+    def pairwise(self, X, Y):
+        return cdist(self._z(X, "X"), self._z(Y, "Y"))
+
+    def index(self, targets):
+        return _L2Index(self, self._z(targets, "targets"))
+
+    def __repr__(self):
+        return "L2Distance()" if self.scale is None else f"L2Distance(scale={self.scale.tolist()})"
+
+
+class _L2Index(NeighborIndex):
+    def __init__(self, dist, z):
+        self.distance, self.n_targets = dist, len(z)
+        self.tree = cKDTree(z)
+
+    def query(self, X, k):
+        _check_k(k)
+        z = self.distance._z(X, "X")
+        if z.shape[1] != self.tree.m:
+            raise ValueError(f"X must have {self.tree.m} features like the targets; got {z.shape[1]}")
+        d, i = self.tree.query(z, k=k)
+        d, i = d.reshape(len(z), k), i.reshape(len(z), k)
+        i = np.where(i >= self.n_targets, -1, i)  # scipy pads with index n_targets
+        return d, i.astype(np.int64)
+
+
+class GraphDistance(Distance):
+    """Exact TSDL distance: directed shortest paths in a :class:`TSDLGraph`.
+
+    Observed states (those the graph was built from, or mapped to a representative by
+    :func:`~tsdl_torch.sparsify`) get exact shortest-path distances. A novel source state s is
+    answered with the landmark extension of chapter 5, the out-of-sample step of Landmark ISOMAP:
+    with N_s its ``k_landmark`` L2-nearest nodes and ``d_max`` the largest of those L2 distances,
+    ``d(s, t) = min_{s' in N_s} d2(s, s') / d_max + d(s', t)``. A novel target state t is handled
+    the same way at the other end: ``d(s, t) = min_{t' in N_t} d(s, t') + d2(t', t) / d_max``.
+
+    k-nearest queries use the bounded search kernel: Dijkstra from each query node stopped once k
+    targets are settled, never an N x N matrix. An observed state whose search reaches no target
+    at all (a dead end: a terminal state, the last state of a truncated episode) is answered through
+    the landmark extension over its nearest *other* nodes, as if it were novel;
+    ``n_fallback_`` of the index counts such rows.
+
+    Parameters
+    ----------
+    graph : TSDLGraph
+    k_landmark : int >= 1
+        Number of L2-nearest nodes used by the landmark extension.
+    progress : bool
+        Show a progress bar while large neighbour tables are computed.
+    """
+
+    def __init__(self, graph, k_landmark=5, progress=False):
+        if not isinstance(graph, TSDLGraph):
+            raise ValueError(f"graph must be a TSDLGraph; got {type(graph).__name__}")
+        self.graph = graph
+        self.k_landmark = check_scalar(k_landmark, "k_landmark", numbers.Integral, low=1)
+        self.progress = progress
+        self.dim = graph.states_.shape[1]
+        self.tree_ = cKDTree(graph.states_ / graph.scale_)
+        a = graph.adjacency_
+        self._csr = (a.indptr.astype(np.int64), a.indices.astype(np.int64),
+                     a.data.astype(np.float64))
+        self._memo = None
+
+    def __repr__(self):
+        return f"GraphDistance({self.graph!r}, k_landmark={self.k_landmark})"
+
+    def landmarks(self, X, exclude=None):
+        """Landmark nodes of each row of X and their offsets ``d2 / d_max``.
+
+        Shape:
+            X: ``(n, d)`` -> nodes ``(n, L)`` int, offsets ``(n, L)`` float, ``L = min(k_landmark,
+            n_nodes)``. ``exclude`` (``(n,)`` node ids or -1) drops a row's own node.
+        """
+        n_nodes = self.graph.n_nodes
+        L = min(self.k_landmark, n_nodes - (exclude is not None))
+        if L < 1:
+            return np.empty((len(X), 0), np.int64), np.empty((len(X), 0))
+        extra = 1 if exclude is not None else 0
+        d, i = self.tree_.query(X / self.graph.scale_, k=L + extra)
+        d, i = d.reshape(len(X), L + extra), i.reshape(len(X), L + extra)
+        if exclude is not None:
+            drop = i == np.asarray(exclude)[:, None]
+            # keep the first L entries that are not the row's own node
+            keep = np.argsort(drop, axis=1, kind="stable")[:, :L]
+            d, i = np.take_along_axis(d, keep, 1), np.take_along_axis(i, keep, 1)
+        dmax = d.max(axis=1, keepdims=True)
+        off = np.divide(d, dmax, out=np.zeros_like(d), where=dmax > 0)
+        return i.astype(np.int64), off
+
+    def _locate(self, X):
+        """Nodes of the rows of X (-1 novel) and the landmarks of the novel rows.
+
+        DkNN asks once per action about the same state while acting, so the answer for the last
+        small batch is kept.
+        """
+        key = X.tobytes() if len(X) <= 16 else None
+        if key is not None and self._memo is not None and self._memo[0] == key:
+            return self._memo[1]
+        nodes = self.graph.node_of(X)
+        lm, off = self.landmarks(X[nodes < 0])
+        if key is not None:
+            self._memo = (key, (nodes, lm, off))
+        return nodes, lm, off
+
+    def pairwise(self, X, Y):
+        X, Y = self._states(X, "X"), self._states(Y, "Y")
+        g = self.graph
+        xn, yn = g.node_of(X), g.node_of(Y)
+        xnov, ynov = xn < 0, yn < 0
+        xl, xo = self.landmarks(X[xnov])
+        yl, yo = self.landmarks(Y[ynov])
+        rows = np.unique(np.concatenate([xn[~xnov], xl.ravel()]))
+        cols = np.unique(np.concatenate([yn[~ynov], yl.ravel()]))
+        R = np.empty((len(rows), len(cols)))
+        for s in range(0, len(rows), 256):  # chunks bound the dense rows scipy writes
+            R[s:s + 256] = dijkstra(g.adjacency_, directed=True, indices=rows[s:s + 256])[:, cols]
+        rpos = lambda nodes: np.searchsorted(rows, nodes)
+        cpos = lambda nodes: np.searchsorted(cols, nodes)
+        DX = np.empty((len(X), len(cols)))
+        DX[~xnov] = R[rpos(xn[~xnov])]
+        if xnov.any():
+            DX[xnov] = (xo[:, :, None] + R[rpos(xl)]).min(axis=1)
+        D = np.empty((len(X), len(Y)))
+        D[:, ~ynov] = DX[:, cpos(yn[~ynov])]
+        if ynov.any():
+            D[:, ynov] = (DX[:, cpos(yl)] + yo[None]).min(axis=2)
+            if xnov.any():  # a novel state is at distance 0 from itself
+                same = _keys(X[xnov])[:, None] == _keys(Y[ynov])[None, :]
+                sub = D[np.ix_(xnov, ynov)]
+                sub[same] = 0.0
+                D[np.ix_(xnov, ynov)] = sub
+        return D
+
+    def index(self, targets):
+        return _GraphIndex(self, self._states(targets, "targets"))
+
+    def search(self, sources, index, k):
+        """Bounded search from graph nodes ``sources`` to the targets of ``index`` (top-k)."""
+        n_threads = numba.get_num_threads()
+        out_d = np.empty((len(sources), k))
+        out_i = np.empty((len(sources), k), np.int64)
+        step = max(4096, len(sources) // 20)
+        from tqdm.auto import tqdm
+        bar = tqdm(total=len(sources), desc="bounded search", leave=False,
+                   disable=not self.progress or len(sources) < 20000)
+        for s in range(0, len(sources), step):
+            out_d[s:s + step], out_i[s:s + step] = bounded_knn(
+                *self._csr, sources[s:s + step], index.tptr, index.tidx, k, 8 * n_threads)
+            bar.update(len(sources[s:s + step]))
+        bar.close()
+        return out_d, out_i
+
+
+def _keys(X):
+    from .graph import _row_keys
+    return _row_keys(X)
+
+
+class _GraphIndex(NeighborIndex):
+    """Targets placed on graph nodes, with a per-node cache of bounded-search results."""
+
+    def __init__(self, distance, targets):
+        self.distance = distance
+        self.n_targets = len(targets)
+        nodes = distance.graph.node_of(targets)
+        if (nodes < 0).any():
+            bad = int(np.argmax(nodes < 0))
+            raise ValueError(f"targets must be observed states of the graph; row {bad} "
+                             f"({targets[bad].tolist()}) is not")
+        order = np.argsort(nodes, kind="stable")
+        self.tidx = order.astype(np.int64)
+        self.tptr = np.zeros(distance.graph.n_nodes + 1, np.int64)
+        np.cumsum(np.bincount(nodes, minlength=distance.graph.n_nodes), out=self.tptr[1:])
+        self._k = None
+        self.n_fallback_ = 0
+
+    def _rows(self, nodes, k):
+        """Make sure the cache holds the top-k of every node in ``nodes``."""
+        if self._k != k:
+            n = self.distance.graph.n_nodes
+            self._k, self._have = k, np.zeros(n, bool)
+            self._d, self._i = np.empty((n, k)), np.empty((n, k), np.int64)
+        need = np.unique(nodes[~self._have[nodes]])
+        if len(need):
+            self._d[need], self._i[need] = self.distance.search(need, self, k)
+            self._have[need] = True
+
+    def _via_landmarks(self, X, k, exclude=None):
+        lm, off = self.distance.landmarks(X, exclude)
+        self._rows(lm.ravel(), k)
+        return merge_landmarks(lm, off, self._d, self._i, k)
+
+    def query(self, X, k):
+        _check_k(k)
+        X = self.distance._states(X, "X")
+        nodes, lm, off = self.distance._locate(X)
+        obs = nodes >= 0
+        d = np.empty((len(X), k))
+        i = np.empty((len(X), k), np.int64)
+        if obs.any():
+            self._rows(nodes[obs], k)
+            d[obs], i[obs] = self._d[nodes[obs]], self._i[nodes[obs]]
+            dead = obs & (i[:, 0] < 0)
+            if dead.any() and self.n_targets:
+                d[dead], i[dead] = self._via_landmarks(X[dead], k, exclude=nodes[dead])
+                self.n_fallback_ += int(dead.sum())
+        if (~obs).any():
+            self._rows(lm.ravel(), k)
+            d[~obs], i[~obs] = merge_landmarks(lm, off, self._d, self._i, k)
+        return d, i

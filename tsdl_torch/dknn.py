@@ -1,0 +1,202 @@
+"""Discounted k-nearest neighbours (DkNN): eq. 3.1/3.2 of the thesis, solved by value iteration."""
+from __future__ import annotations
+
+import numbers
+import warnings
+
+import numpy as np
+
+from ._checks import check_scalar, check_states
+from .data import Transitions
+from .distances import Distance
+
+
+class DkNN:
+    """The DkNN action-value function over a batch of transitions, for any distance.
+
+    For a state s and action a, with j = 1..k the samples taken with action a nearest to s under
+    ``distance`` (s itself included when it is a sample) and d_j their distances,
+
+        Q(s, a) = 1/k * sum_j gamma^{d_j} [r_j + gamma * (1 - terminated_j) * max_a' Q(s'_j, a')]
+
+    ``fit`` applies this operator (Theorem 1: a gamma-contraction in max-norm) to every observed
+    state that can be bootstrapped from (the observations and the non-terminal next
+    observations), until the largest change is below
+    ``tol`` or ``max_iter`` sweeps have run; there is no bootstrap after ``terminated`` and there is
+    after ``truncated``.
+
+    Missing neighbours: where fewer than k samples of action a are reachable from s (the graph
+    distance is ``inf`` beyond them), Q(s, a) averages over the reachable ones. Where none is
+    reachable, Q(s, a) is undefined (NaN): it is left out of the max over actions, and a state with
+    no defined action has V(s) = 0 in the bootstrap, i.e. it is treated as terminal. ``act`` picks
+    among the defined actions and returns action 0 when none is defined. ``fit`` warns with the
+    counts of both cases. (``GraphDistance`` already answers an observed dead end through the
+    landmark extension, so undefined entries are rare.)
+
+    Parameters
+    ----------
+    distance : Distance
+        Anything with the ``pairwise`` / ``index`` interface: ``GraphDistance``, ``L2Distance``,
+        ``QuasimetricDistance``.
+    transitions : Transitions
+    k : int >= 1
+    gamma : float in [0, 1)
+    tol : float > 0
+        Stop when ``max |Q_new - Q_old| < tol``.
+    max_iter : int >= 1
+    q_init : float
+        Starting value of every Q entry (the fixed point does not depend on it).
+
+    Attributes (after ``fit``)
+    --------------------------
+    states_ : (U, d) the observed states Q is tabulated on; ``q_`` : (U, n_actions)
+    neighbors_, neighbor_dist_ : (U, n_actions, k) sample indices (-1 missing) and distances
+    residuals_ : list of the max-norm change at each sweep; ``n_iter_``, ``converged_``
+    """
+
+    def __init__(self, distance, transitions, k=5, gamma=0.99, tol=1e-6, max_iter=10_000,
+                 q_init=0.0):
+        if not isinstance(distance, Distance):
+            raise ValueError(f"distance must be a tsdl_torch Distance (pairwise/index); got "
+                             f"{type(distance).__name__}")
+        if not isinstance(transitions, Transitions):
+            raise ValueError(f"transitions must be a Transitions batch; got {type(transitions).__name__}")
+        self.distance = distance
+        self.transitions = transitions
+        self.k = check_scalar(k, "k", numbers.Integral, low=1)
+        self.gamma = check_scalar(gamma, "gamma", numbers.Real, low=0, high=1, high_inclusive=False)
+        self.tol = check_scalar(tol, "tol", numbers.Real, low=0, low_inclusive=False)
+        self.max_iter = check_scalar(max_iter, "max_iter", numbers.Integral, low=1)
+        self.q_init = check_scalar(q_init, "q_init", numbers.Real)
+        self.n_actions = transitions.n_actions
+
+    def __repr__(self):
+        return (f"DkNN({self.distance!r}, k={self.k}, gamma={self.gamma}, tol={self.tol}, "
+                f"max_iter={self.max_iter})")
+
+    # -- building the neighbour tables ------------------------------------------------------
+    def _build_tables(self):
+        tr = self.transitions
+        n = len(tr)
+        # Terminal next states are never bootstrapped from, so Q is not tabulated on them.
+        live = ~tr.terminated
+        both = np.concatenate([tr.observations, tr.next_observations[live]])
+        self.states_, inv = np.unique(both, axis=0, return_inverse=True)
+        inv = inv.reshape(-1)
+        self._obs_row = inv[:n]
+        self._next_row = np.zeros(n, np.int64)  # terminated rows are masked in _targets
+        self._next_row[live] = inv[n:]
+        U, A, k = len(self.states_), self.n_actions, self.k
+        self.neighbors_ = np.full((U, A, k), -1, np.int64)
+        self.neighbor_dist_ = np.full((U, A, k), np.inf)
+        self.indexes_ = []
+        for a in range(A):
+            samples = np.flatnonzero(tr.actions == a)
+            if len(samples) == 0:
+                self.indexes_.append(None)
+                continue
+            index = self.distance.index(tr.observations[samples])
+            d, i = index.query(self.states_, k)
+            self.neighbors_[:, a] = np.where(i >= 0, samples[np.maximum(i, 0)], -1)
+            self.neighbor_dist_[:, a] = np.where(i >= 0, d, np.inf)
+            self.indexes_.append((index, samples))
+        self._weights = self._discount(self.neighbor_dist_)
+        self._counts = (self.neighbors_ >= 0).sum(axis=2)
+
+        partial = int(((self._counts > 0) & (self._counts < k)).sum())
+        empty = int((self._counts == 0).sum())
+        fallback = sum(getattr(ix[0], "n_fallback_", 0) for ix in self.indexes_ if ix)
+        self.table_stats_ = dict(partial=partial, undefined=empty, landmark_fallback=fallback)
+        if partial or empty or fallback:
+            warnings.warn(
+                f"DkNN: {partial} of {U * A} (state, action) pairs reach fewer than k={k} samples "
+                f"(Q averages over the reachable ones); {empty} reach none (Q undefined); "
+                f"{fallback} dead-end state queries were answered through the landmark extension",
+                RuntimeWarning, stacklevel=3)
+
+    def _discount(self, d):
+        with np.errstate(over="ignore", under="ignore"):
+            return np.where(np.isfinite(d), self.gamma ** np.where(np.isfinite(d), d, 0.0), 0.0)
+
+    # -- the operator ------------------------------------------------------------------------
+    def _targets(self, q):
+        """r_j + gamma * (1 - terminated_j) * V(s'_j) for every sample j."""
+        v = _state_values(q)
+        tr = self.transitions
+        return tr.rewards + self.gamma * np.where(tr.terminated, 0.0, v[self._next_row])
+
+    def bellman(self, q):
+        """Apply the approximate Bellman operator (eq. 3.2) to a table ``q`` of shape (U, A)."""
+        t = self._targets(q)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (self._weights * t[self.neighbors_]).sum(axis=2) / self._counts
+
+    def fit(self, progress=False):
+        """Build the neighbour tables and run value iteration to the fixed point."""
+        from tqdm.auto import tqdm
+
+        self._build_tables()
+        q = np.where(self._counts > 0, float(self.q_init), np.nan)
+        self.residuals_ = []
+        self.converged_ = False
+        bar = tqdm(total=self.max_iter, desc="value iteration", leave=False, disable=not progress)
+        for it in range(self.max_iter):
+            new = self.bellman(q)
+            res = float(np.nanmax(np.abs(new - q))) if np.isfinite(new).any() else 0.0
+            q = new
+            self.residuals_.append(res)
+            bar.update(1)
+            if it % 50 == 0:
+                bar.set_postfix(residual=f"{res:.2e}")
+            if res < self.tol:
+                self.converged_ = True
+                break
+        bar.close()
+        self.q_ = q
+        self.n_iter_ = len(self.residuals_)
+        self.targets_ = self._targets(q)
+        if not self.converged_:
+            warnings.warn(f"DkNN value iteration stopped at max_iter={self.max_iter} with residual "
+                          f"{self.residuals_[-1]:.3g} >= tol={self.tol}", RuntimeWarning, stacklevel=2)
+        return self
+
+    # -- using the fitted function --------------------------------------------------------------
+    def q_values(self, obs):
+        """Q(s, a) for every action.
+
+        Shape:
+            obs ``(d,)`` -> ``(n_actions,)``; ``(n, d)`` -> ``(n, n_actions)``. Undefined entries
+            (no reachable sample of that action) are NaN.
+        """
+        if not hasattr(self, "targets_"):
+            raise RuntimeError("DkNN is not fitted; call fit() first")
+        single = np.ndim(obs) == 1
+        X = check_states(np.atleast_2d(obs), "obs", dim=self.transitions.state_dim)
+        out = np.full((len(X), self.n_actions), np.nan)
+        for a, entry in enumerate(self.indexes_):
+            if entry is None:
+                continue
+            index, samples = entry
+            d, i = index.query(X, self.k)
+            w = self._discount(np.where(i >= 0, d, np.inf))
+            cnt = (i >= 0).sum(axis=1)
+            t = self.targets_[samples[np.maximum(i, 0)]]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                out[:, a] = (w * t).sum(axis=1) / cnt
+        return out[0] if single else out
+
+    def act(self, obs):
+        """Greedy action; ties go to the lowest index, and action 0 when no action is defined."""
+        q = self.q_values(obs)
+        if np.isnan(q).all():
+            return 0
+        return int(np.nanargmax(q))
+
+    __call__ = act
+
+
+def _state_values(q):
+    """max over defined actions; 0 where no action is defined (treated as terminal)."""
+    defined = ~np.isnan(q)
+    v = np.where(defined, q, -np.inf).max(axis=1)
+    return np.where(defined.any(axis=1), v, 0.0)

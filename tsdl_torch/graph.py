@@ -1,0 +1,225 @@
+"""The TSDL graph: Algorithm 1 (weighting schemes) and Algorithm 2 (sparsification)."""
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from ._checks import check_choice, check_scalar, check_states
+from .data import Transitions
+
+WEIGHTINGS = ("proportional", "binary")
+
+
+class TSDLGraph:
+    """Directed, weighted graph over the unique states of a batch of transitions.
+
+    Build it with :meth:`build` (Algorithm 1) or :func:`sparsify` (Algorithm 2); the constructor
+    only stores arrays.
+
+    Attributes
+    ----------
+    states_ : array (n_nodes, d)
+        The state of each node, in the original (unscaled) units.
+    adjacency_ : scipy.sparse.csr_matrix (n_nodes, n_nodes)
+        ``adjacency_[u, v]`` is the weight of the edge u -> v; absent entries are no edge.
+    scale_ : array (d,)
+        Feature scale used for every L2 distance of the graph (epsilon balls, edge weights, the
+        landmark offsets): distances are taken between ``states / scale_``. Ones when the graph
+        was built without ``standardize``.
+    sample_nodes_, next_nodes_ : array (N,)
+        Node of each transition's observation and next observation.
+    observed_states_, observed_nodes_ : arrays
+        Every observed state and the node that stands for it (itself, or its representative after
+        sparsification): the lookup that decides whether a query state is observed.
+    """
+
+    def __init__(self, states, adjacency, scale, sample_nodes, next_nodes, observed_states,
+                 observed_nodes, params):
+        self.states_ = states
+        self.adjacency_ = adjacency
+        self.scale_ = scale
+        self.sample_nodes_ = sample_nodes
+        self.next_nodes_ = next_nodes
+        self.observed_states_ = observed_states
+        self.observed_nodes_ = observed_nodes
+        self.params = dict(params)
+        self._lookup = None
+
+    @property
+    def n_nodes(self):
+        return self.states_.shape[0]
+
+    @property
+    def n_edges(self):
+        return int(self.adjacency_.nnz)
+
+    def __repr__(self):
+        p = ", ".join(f"{k}={v!r}" for k, v in self.params.items())
+        return f"TSDLGraph(n_nodes={self.n_nodes}, n_edges={self.n_edges}, {p})"
+
+    @classmethod
+    def build(cls, transitions, epsilon, weighting="proportional", directed=True,
+              standardize=False):
+        """Algorithm 1 of the thesis, vectorised.
+
+        Parameters
+        ----------
+        transitions : Transitions
+        epsilon : float > 0
+            Radius of the L2 neighbourhood (``<=``) that receives epsilon-edges.
+        weighting : {"proportional", "binary"}
+            "proportional": a transition edge s -> s' weighs 1; an epsilon-edge s -> s'' weighs
+            ``d2(s, s'') / d2(s, s')``, minimised over the transitions leaving s (that is, divided
+            by the longest of them). "binary": every edge weighs 1.
+        directed : bool
+            ``False`` adds every edge in both directions, keeping the smaller weight.
+        standardize : bool
+            Divide each feature by its standard deviation over the states before any L2 distance.
+
+        Notes
+        -----
+        Epsilon-edges leave only states that start a transition, as in Algorithm 1 (its loop is
+        over transitions); an epsilon-edge never replaces a transition edge, and a transition that
+        does not move the state (``s == s'``) gives no epsilon-edges, since its proportional
+        weights would divide by zero. Neighbourhoods come from a KD-tree.
+        """
+        if not isinstance(transitions, Transitions):
+            raise ValueError(f"transitions must be a Transitions batch; got {type(transitions).__name__}")
+        check_scalar(epsilon, "epsilon", numbers.Real, low=0, low_inclusive=False)
+        check_choice(weighting, "weighting", WEIGHTINGS)
+        if not isinstance(directed, (bool, np.bool_)):
+            raise ValueError(f"directed must be a bool; got {directed!r}")
+        if not isinstance(standardize, (bool, np.bool_)):
+            raise ValueError(f"standardize must be a bool; got {standardize!r}")
+
+        n = len(transitions)
+        both = np.concatenate([transitions.observations, transitions.next_observations])
+        states, inverse = np.unique(both, axis=0, return_inverse=True)
+        inverse = inverse.reshape(-1)
+        src, dst = inverse[:n], inverse[n:]
+        n_nodes = len(states)
+        scale = _feature_scale(states) if standardize else np.ones(states.shape[1])
+        z = states / scale
+
+        # Transition edges, weight 1 (self-loops carry no information for shortest paths).
+        moving = src != dst
+        t_u, t_v = src[moving], dst[moving]
+        # Proportional weights divide by the longest transition leaving each state.
+        longest = np.zeros(n_nodes)
+        np.maximum.at(longest, t_u, np.linalg.norm(z[t_u] - z[t_v], axis=1))
+
+        pairs = cKDTree(z).query_pairs(epsilon, output_type="ndarray")
+        e_u = np.concatenate([pairs[:, 0], pairs[:, 1]])
+        e_v = np.concatenate([pairs[:, 1], pairs[:, 0]])
+        keep = longest[e_u] > 0  # only states that start a (moving) transition
+        e_u, e_v = e_u[keep], e_v[keep]
+        if weighting == "proportional":
+            e_w = np.linalg.norm(z[e_u] - z[e_v], axis=1) / longest[e_u]
+        else:
+            e_w = np.ones(len(e_u))
+
+        # Transition edges first so that, among duplicates, they win over epsilon-edges.
+        u = np.concatenate([t_u, e_u])
+        v = np.concatenate([t_v, e_v])
+        w = np.concatenate([np.ones(len(t_u)), e_w])
+        rank = np.concatenate([np.zeros(len(t_u), np.int8), np.ones(len(e_u), np.int8)])
+        u, v, w = _dedupe(u, v, w, rank)
+        if not directed:
+            u, v, w = _dedupe(np.concatenate([u, v]), np.concatenate([v, u]),
+                              np.concatenate([w, w]), np.zeros(2 * len(u), np.int8))
+        adjacency = _csr(u, v, w, n_nodes)
+        params = dict(epsilon=float(epsilon), weighting=weighting, directed=bool(directed),
+                      standardize=bool(standardize))
+        return cls(states, adjacency, scale, src, dst, states, np.arange(n_nodes), params)
+
+    def node_of(self, X):
+        """Node index of each row of ``X`` that is an observed state, ``-1`` for novel rows."""
+        X = check_states(X, "X", dim=self.states_.shape[1])
+        if self._lookup is None:
+            keys = _row_keys(self.observed_states_)
+            order = np.argsort(keys)
+            self._lookup = keys[order], self.observed_nodes_[order]
+        keys, nodes = self._lookup
+        q = _row_keys(X)
+        pos = np.minimum(np.searchsorted(keys, q), len(keys) - 1)
+        return np.where(keys[pos] == q, nodes[pos], -1)
+
+
+def _feature_scale(states):
+    std = states.std(axis=0)
+    return np.where(std > 0, std, 1.0)
+
+
+def _row_keys(X):
+    """Rows as opaque byte keys, so whole rows compare and sort exactly."""
+    X = np.ascontiguousarray(X, dtype=np.float64) + 0.0  # +0.0 turns -0.0 into 0.0
+    return X.view(np.dtype((np.void, X.dtype.itemsize * X.shape[1]))).reshape(-1)
+
+
+def _dedupe(u, v, w, rank):
+    """One edge per (u, v): the lowest rank, then the smallest weight."""
+    if len(u) == 0:
+        return u, v, w
+    order = np.lexsort((w, rank, v, u))
+    u, v, w = u[order], v[order], w[order]
+    first = np.ones(len(u), bool)
+    first[1:] = (u[1:] != u[:-1]) | (v[1:] != v[:-1])
+    return u[first], v[first], w[first]
+
+
+def _csr(u, v, w, n):
+    a = sp.csr_matrix((w.astype(np.float64), (u, v)), shape=(n, n))
+    a.sort_indices()
+    return a
+
+
+def sparsify(graph, eta, seed=0):
+    """Algorithm 2: keep farthest-point representatives, aggregate the edges onto them.
+
+    Representatives are chosen as in ``RepresentativeStates``: a random first state, then
+    repeatedly the state farthest (L2, in the graph's scaled space) from all chosen ones, until
+    every state is within ``eta`` of one. Each state is then mapped to its nearest
+    representative, and the edge r -> r' takes the smallest weight of any edge from a state of r's
+    group to a state of r''s group (the thesis's ``min_n W[n, r']`` taken over the whole group, so
+    that edges into non-representative states are not lost); edges inside a group are dropped.
+
+    Returns
+    -------
+    graph : TSDLGraph over the representatives (its ``observed_*`` lookup maps every original
+        state to its representative, so DkNN and ``GraphDistance`` use it unchanged).
+    state_map : array (graph.n_nodes,)
+        The representative (a node of the new graph) of each node of the input graph.
+    """
+    if not isinstance(graph, TSDLGraph):
+        raise ValueError(f"graph must be a TSDLGraph; got {type(graph).__name__}")
+    check_scalar(eta, "eta", numbers.Real, low=0, low_inclusive=False)
+    check_scalar(seed, "seed", numbers.Integral, low=0)
+    z = graph.states_ / graph.scale_
+    reps = _farthest_points(z, eta, np.random.default_rng(seed))
+    _, nearest = cKDTree(z[reps]).query(z, k=1)
+    state_map = nearest.astype(np.int64)
+    coo = graph.adjacency_.tocoo()
+    u, v = state_map[coo.row], state_map[coo.col]
+    off = u != v
+    u, v, w = _dedupe(u[off], v[off], coo.data[off], np.zeros(int(off.sum()), np.int8))
+    adjacency = _csr(u, v, w, len(reps))
+    params = dict(graph.params, eta=float(eta), sparsify_seed=int(seed))
+    new = TSDLGraph(graph.states_[reps], adjacency, graph.scale_, state_map[graph.sample_nodes_],
+                    state_map[graph.next_nodes_], graph.observed_states_,
+                    state_map[graph.observed_nodes_], params)
+    return new, state_map
+
+
+def _farthest_points(z, eta, rng):
+    first = int(rng.integers(len(z)))
+    reps = [first]
+    gap = np.linalg.norm(z - z[first], axis=1)
+    while True:
+        far = int(np.argmax(gap))
+        if gap[far] <= eta:
+            return np.asarray(reps, dtype=np.int64)
+        reps.append(far)
+        np.minimum(gap, np.linalg.norm(z - z[far], axis=1), out=gap)
