@@ -10,8 +10,10 @@ from .distances import Distance, GraphDistance, L2Distance, NeighborIndex
 from .dknn import DkNN
 from .evaluation import evaluate
 from .graph import TSDLGraph, sparsify
+from .quasimetric import QuasimetricDistance, load
 
 __version__ = "0.1.0"
 
 __all__ = ["Transitions", "collect", "TSDLGraph", "sparsify", "Distance", "NeighborIndex",
-           "GraphDistance", "L2Distance", "DkNN", "evaluate", "envs", "__version__"]
+           "GraphDistance", "L2Distance", "QuasimetricDistance", "load", "DkNN", "evaluate", "envs",
+           "__version__"]

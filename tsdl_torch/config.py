@@ -56,6 +56,85 @@ class DkNNConfig:
     progress: bool = _f(True, "show progress bars")
 
 
+LOSSES = ("discounted", "mse", "log")
+
+
+@dataclass
+class TrainConfig:
+    """How a QuasimetricDistance is fitted to exact graph distances."""
+
+    steps: int = _f(4000, "optimisation steps (the learning-rate schedule spans them)", low=1)
+    time_limit: Optional[float] = _f(None, "stop after this many seconds of training", low=0,
+                                     low_open=True)
+    lr: float = _f(2e-3, "peak learning rate (AdamW)", low=0, low_open=True)
+    weight_decay: float = _f(0.0, "AdamW weight decay", low=0)
+    warmup: int = _f(200, "linear warm-up steps, then cosine decay to lr / 20", low=0)
+    loss: str = _f("discounted", "discounted: MSE of gamma^d (unreachable: target 0); mse: MSE "
+                   "of d on finite pairs; log: MSE of log(1+d) on finite pairs (both with a hinge "
+                   "pushing unreachable pairs above the largest finite distance)", choices=LOSSES)
+    loss_gamma: float = _f(0.99, "base of the discounted loss", low=0, low_open=True,
+                           high_open=1.0)
+    local_pairs: int = _f(2048, "local pairs per step (bounded-search neighbourhoods)", low=0)
+    k_local: int = _f(32, "neighbourhood size of the local pairs", low=1)
+    candidate_pairs: int = _f(2048, "candidate pairs per step (sources x their L2-nearest states)",
+                              low=0)
+    n_candidates: int = _f(128, "L2-nearest states per source that candidate pairs draw from",
+                           low=1)
+    local_weight: float = _f(1.0, "weight of the local and candidate losses against the global "
+                             "one", low=0)
+    global_sources: int = _f(16, "sources per step for global pairs", low=1)
+    global_dests: int = _f(256, "destinations per source per step", low=1)
+    source_pool: int = _f(256, "Dijkstra rows kept for global pairs", low=1)
+    refresh_every: int = _f(50, "steps between partial refreshes of the global source pool",
+                            low=1)
+    refresh_count: int = _f(32, "pool sources replaced at each refresh", low=1)
+    holdout: float = _f(0.1, "fraction of episodes held out for the trajectory split", low=0,
+                        high_open=1.0)
+    eval_every: int = _f(500, "steps between evaluations", low=1)
+    eval_sources: int = _f(200, "sources of each evaluation split", low=1)
+    eval_dests: int = _f(256, "random destinations per evaluation source", low=1)
+    eval_k: int = _f(5, "k of the k-nearest recall", low=1)
+    checkpoint_every: int = _f(500, "steps between resumable checkpoints (with a run folder)",
+                               low=1)
+    threads: int = _f(0, "torch threads (0: torch's default)", low=0)
+    seed: int = _f(0, "seed of the splits and the pair sampling", low=0)
+
+
+@dataclass
+class QuasimetricJobConfig(TrainConfig):
+    """The neural quasimetric job: random episodes -> exact graph -> fit the network -> runs/."""
+
+    env: str = _f("acrobot", "domain name or gymnasium id")
+    n_episodes: int = _f(100, "random training episodes to collect", low=1)
+    data: Optional[str] = _f(None, "load the training transitions from this .npz")
+    epsilon: float = _f(0.13, "radius of the epsilon-neighbourhoods (Algorithm 1)", low=0,
+                        low_open=True)
+    standardize: bool = _f(False, "standardise features before the graph's L2 distances")
+    head: str = _f("iqe", "quasimetric head (iqe, mrn) or baseline (mlp, l2)",
+                   choices=("iqe", "mrn", "mlp", "l2"))
+    latent_dim: int = _f(256, "latent size", low=2)
+    hidden: int = _f(256, "encoder hidden width", low=1)
+    n_layers: int = _f(3, "encoder hidden layers", low=1)
+    component_size: int = _f(8, "IQE coordinates per component", low=1)
+    reduction: str = _f("maxmean", "IQE component reduction", choices=("maxmean", "sum"))
+    pool: int = _f(128, "candidate pool per query for k-nearest search", low=1)
+    dknn_test_episodes: int = _f(0, "after training, test DkNN with the learned distance for this "
+                                 "many episodes (0: skip)", low=0)
+    k: int = _f(5, "DkNN neighbours (for the DkNN test)", low=1)
+    gamma: float = _f(0.99, "DkNN discount (for the DkNN test)", low=0.0, high_open=1.0)
+    test_seed: int = _f(10_000, "seed of the test episodes", low=0)
+    run_root: str = _f("runs", "folder that receives runs/<env>__quasimetric-<head>__<seed>__<time>/")
+    run_name: Optional[str] = _f(None, "run folder name (needed with resume)")
+    resume: bool = _f(False, "continue the run in run_root/run_name from its last checkpoint")
+    device: str = _f("cpu", "torch device (cpu, cuda)")
+    progress: bool = _f(True, "show progress bars")
+
+
+def subconfig(cls, cfg):
+    """The fields of ``cfg`` that belong to the dataclass ``cls``, as a ``cls``."""
+    return cls(**{f.name: getattr(cfg, f.name) for f in dataclasses.fields(cls)})
+
+
 def config_fields(cls):
     return {f.name: f for f in dataclasses.fields(cls)}
 

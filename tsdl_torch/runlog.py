@@ -13,7 +13,7 @@ from .config import config_dict
 class Run:
     """A run folder with the resolved config, a TensorBoard writer and ``metrics.json``."""
 
-    def __init__(self, cfg, env_name, method):
+    def __init__(self, cfg, env_name, method, purge_step=None):
         name = cfg.run_name or f"{env_name}__{method}__{cfg.seed}__{int(time.time())}"
         self.dir = Path(cfg.run_root) / name
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -21,7 +21,8 @@ class Run:
         with atomic_path(self.dir / "config.yaml") as tmp:
             tmp.write_text(yaml.safe_dump(self.config, sort_keys=True))
         from torch.utils.tensorboard import SummaryWriter
-        self.writer = SummaryWriter(log_dir=str(self.dir))
+        # purge_step drops events a killed run logged after its last checkpoint
+        self.writer = SummaryWriter(log_dir=str(self.dir), purge_step=purge_step)
         rows = "\n".join(f"|{k}|{v}|" for k, v in sorted(self.config.items()))
         self.writer.add_text("hyperparameters", f"|param|value|\n|-|-|\n{rows}")
         self.metrics = {}

@@ -1,0 +1,155 @@
+"""Benchmark: the neural quasimetric on Acrobot (100 random episodes, about 50,000 states).
+
+    python bench/quasimetric.py [--minutes 10] [--heads iqe mrn mlp l2] [--dknn]
+
+1. Fits each head to the exact TSDL distances under the same time budget and prints a table of
+   the held-out metrics on both splits (unseen pairs of training states; pairs with states of
+   held-out episodes), and the landmark extension's error on the trajectory split for scale.
+2. With ``--dknn``: DkNN with the learned IQE distance against DkNN with the exact distance, on
+   Acrobot (100 episodes) and CartPole (200 episodes): mean test return, DkNN.fit seconds,
+   milliseconds per action, checkpoint size; and the recall of the pool search against the
+   exhaustive search on sampled queries.
+"""
+import argparse
+import json
+import os
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+
+import tsdl_torch as T
+from tsdl_torch.config import TrainConfig, make_config
+from tsdl_torch.quasimetric import QuasimetricDistance
+
+METRICS = ["median_rel_error", "spearman", "knn_recall", "knn_recall_exhaustive", "mae"]
+
+
+def fit_head(head, tr, gd, minutes, train_kw, model_kw, log):
+    torch.manual_seed(0)
+    model = QuasimetricDistance(tr.state_dim, head=head, **model_kw)
+    t0 = time.perf_counter()
+    cfg = make_config(TrainConfig, dict(train_kw, time_limit=60.0 * minutes))
+    model.fit(gd, tr, cfg=cfg, progress=False)
+    secs = time.perf_counter() - t0
+    log.append(dict(head=head, seconds=secs, history=model.fit_history_))
+    return model, model.fit_history_[-1], secs
+
+
+def landmark_baseline(gd, tr, data):
+    """The landmark extension on the trajectory split: a graph without the held-out episodes."""
+    keep = data.sample_keep
+    g2 = T.TSDLGraph.build(tr.subset(keep), gd.graph.params["epsilon"])
+    gd2 = T.GraphDistance(g2)
+    sp = data.splits["trajectories"]
+    states = gd.graph.states_
+    src, dst, true = states[sp["src"]], states[sp["dst"]], sp["d"]
+    pred = np.empty(len(true))
+    for u in np.unique(sp["src"]):  # one Dijkstra per source
+        rows = sp["src"] == u
+        pred[rows] = gd2.pairwise(states[[u]], dst[rows])[0]
+    fin = np.isfinite(true) & np.isfinite(pred) & (true > 0)
+    from scipy.stats import spearmanr
+    return dict(median_rel_error=float(np.median(np.abs(pred[fin] - true[fin]) / true[fin])),
+                spearman=float(spearmanr(pred[fin], true[fin]).statistic),
+                finite_fraction=float(np.isfinite(pred[np.isfinite(true)]).mean()))
+
+
+def dknn_compare(env, n_episodes, epsilon, model_kw, train_kw, minutes, seeds, test_episodes):
+    rows = []
+    for seed in seeds:
+        tr = T.collect(env, n_episodes, seed)
+        gd = T.GraphDistance(T.TSDLGraph.build(tr, epsilon))
+        torch.manual_seed(seed)
+        q = QuasimetricDistance(tr.state_dim, **model_kw)
+        q.fit(gd, tr, cfg=make_config(TrainConfig, dict(train_kw, time_limit=60.0 * minutes,
+                                                        seed=seed)), progress=False)
+        out = {"seed": seed}
+        for name, dist in (("exact", gd), ("neural", q)):
+            t0 = time.perf_counter()
+            model = T.DkNN(dist, tr, k=5).fit()
+            fit_s = time.perf_counter() - t0
+            res = T.evaluate(model, env, test_episodes, seed=10_000 + seed)
+            out[name] = dict(mean=res["mean"], std=res["std"], fit_seconds=fit_s,
+                             ms_per_step=1000 * res["seconds_per_step"])
+        with tempfile.TemporaryDirectory() as tmp:
+            q.save(Path(tmp) / "m.pt")
+            out["checkpoint_mb"] = os.path.getsize(Path(tmp) / "m.pt") / 2**20
+        # pool search recall against the exhaustive search, on sampled sample states
+        rng = np.random.default_rng(seed)
+        samples = np.flatnonzero(tr.actions == 0)
+        queries = tr.observations[rng.choice(len(tr), 200, replace=False)]
+        _, ip = q.index(tr.observations[samples], search="pool").query(queries, 5)
+        _, ie = q.index(tr.observations[samples], search="exhaustive").query(queries, 5)
+        out["pool_recall"] = float(np.mean([len(set(a) & set(b)) / 5 for a, b in zip(ip, ie)]))
+        rows.append(out)
+        print(json.dumps(out), flush=True)
+    return rows
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--minutes", type=float, default=10.0, help="training budget per head")
+    p.add_argument("--heads", nargs="+", default=["iqe", "mrn", "mlp", "l2"])
+    p.add_argument("--dknn", action="store_true")
+    p.add_argument("--dknn-minutes", type=float, default=5.0)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--test-episodes", type=int, default=20)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--out", default="bench/quasimetric_results.json")
+    p.add_argument("train", nargs="*", metavar="key=value", help="TrainConfig overrides")
+    a = p.parse_args()
+    warnings.simplefilter("ignore", RuntimeWarning)
+    torch.set_num_threads(a.threads)
+    import yaml
+    train_kw = {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in a.train)}
+    model_keys = ("latent_dim", "hidden", "n_layers", "component_size", "reduction", "pool")
+    model_kw = {k: train_kw.pop(k) for k in list(train_kw) if k in model_keys}
+    results = {"train": train_kw, "model": model_kw, "heads": {}}
+
+    tr = T.collect("tsdl/Acrobot-v1", 100, 0)
+    gd = T.GraphDistance(T.TSDLGraph.build(tr, 0.13))
+    print(f"Acrobot, 100 random episodes: {gd.graph.n_nodes} states, {gd.graph.n_edges} edges; "
+          f"{a.minutes} min per head, {a.threads} threads")
+    log = []
+    data = None
+    for head in a.heads:
+        model, last, secs = fit_head(head, tr, gd, a.minutes, train_kw, model_kw, log)
+        data = model.pair_data_
+        results["heads"][head] = dict(seconds=secs, steps=last["step"], final=last,
+                                      curve=[{k: h[k] for k in ("seconds", "pairs/median_rel_error",
+                                                                "pairs/spearman")}
+                                             for h in model.fit_history_])
+        print(f"{head}: {last['step']} steps in {secs:.0f} s", flush=True)
+    header = f"{'split':<13}{'head':<6}" + "".join(f"{m:>23}" for m in METRICS)
+    print(header)
+    for split in ("pairs", "trajectories"):
+        for head, r in results["heads"].items():
+            f = r["final"]
+            print(f"{split:<13}{head:<6}" + "".join(f"{f.get(f'{split}/{m}', float('nan')):>23.3f}"
+                                                  for m in METRICS))
+    for head, r in results["heads"].items():
+        f = r["final"]
+        print(f"{head}: triangle violations {f['triangle_violations']:.4f}, asymmetry error "
+              f"{f.get('asymmetry_error', float('nan')):.2f}")
+    if data is not None and "trajectories" in data.splits:
+        lm = landmark_baseline(gd, tr, data)
+        results["landmark_extension"] = lm
+        print(f"landmark extension (graph without the held-out episodes), trajectory split: {lm}")
+
+    if a.dknn:
+        kw = dict(model_kw)
+        results["dknn"] = {
+            "acrobot": dknn_compare("tsdl/Acrobot-v1", 100, 0.13, kw, train_kw, a.dknn_minutes,
+                                    a.seeds, a.test_episodes),
+            "cartpole": dknn_compare("tsdl/CartPole-v0", 200, 0.25, kw, train_kw, a.dknn_minutes,
+                                     a.seeds, a.test_episodes)}
+    Path(a.out).write_text(json.dumps(results, indent=1, default=float))
+    print(f"written {a.out}")
+
+
+if __name__ == "__main__":
+    main()

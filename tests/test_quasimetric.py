@@ -1,0 +1,181 @@
+import json
+
+import numpy as np
+import pytest
+import torch
+
+import tsdl_torch as T
+from tsdl_torch.quasimetric import IQE, MRN, L2Head, MLPHead, QuasimetricDistance
+from tsdl_torch.quasimetric.heads import interval_union_length
+from conftest import make_batch
+
+
+def brute_union(x, y):
+    iv = sorted((a, max(a, b)) for a, b in zip(x, y))
+    total, cur = 0.0, -np.inf
+    for s, e in iv:
+        if e > cur:
+            total += e - max(s, cur)
+            cur = e
+    return total
+
+
+def test_interval_union_length_matches_brute_force():
+    g = torch.Generator().manual_seed(0)
+    x, y = torch.randn(50, 7, generator=g), torch.randn(50, 7, generator=g)
+    got = interval_union_length(x, y)
+    want = [brute_union(a.tolist(), b.tolist()) for a, b in zip(x, y)]
+    np.testing.assert_allclose(got.numpy(), want, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("head", [IQE(32, 8, "maxmean"), IQE(32, 4, "sum"), MRN(32)])
+def test_quasimetric_axioms_for_random_weights_and_inputs(head):
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for p in head.parameters():
+            p.normal_(generator=g)
+        x, y, z = (torch.randn(500, 32, generator=g) * 3 for _ in range(3))
+        assert torch.all(head(x, x) == 0)
+        dxy, dyz, dxz = head(x, y), head(y, z), head(x, z)
+        assert torch.all(dxy >= 0)
+        assert torch.all(dxz <= dxy + dyz + 1e-5)
+        assert (head(x, y) - head(y, x)).abs().max() > 0.1  # asymmetric pairs exist
+    assert head.quasimetric
+
+
+def test_heads_broadcast_over_leading_axes():
+    h = IQE(16, 4)
+    x, y = torch.randn(3, 1, 16), torch.randn(1, 5, 16)
+    out = h(x, y)
+    assert out.shape == (3, 5)
+    torch.testing.assert_close(out[2, 4], h(x[2, 0], y[0, 4]))
+    for head in (MRN(16), MLPHead(16), L2Head(16)):
+        assert head(x, y).shape == (3, 5)
+    with pytest.raises(ValueError, match="expects latents of size 16"):
+        h(torch.randn(4, 8), torch.randn(4, 8))
+    with pytest.raises(ValueError, match="dim must be a multiple of component_size"):
+        IQE(10, 4)
+    assert "quasimetric=True" in repr(h) and "n_components=4" in repr(h)
+
+
+def test_numba_iqe_matches_torch():
+    m = QuasimetricDistance(3, latent_dim=32, component_size=8)
+    X = np.random.default_rng(0).normal(size=(40, 3))
+    fast = m.pairwise(X, X[:25])  # CPU kernel
+    with torch.no_grad():
+        t = torch.as_tensor(X, dtype=torch.float32)
+        slow = m(t[:, None], t[None, :25]).double().numpy()
+    np.testing.assert_allclose(fast, slow, rtol=1e-4, atol=1e-5)
+
+
+def one_way_chain(n=30):
+    """States 0..n-1 on a line; the only moves go right (a one-way chain), with two actions."""
+    obs = np.arange(n - 1, dtype=float)[:, None]
+    obs = np.concatenate([obs, obs])
+    nxt = np.concatenate([obs[: n - 1] + 1, np.minimum(obs[n - 1:] + 2, n - 1)])
+    acts = np.r_[np.zeros(n - 1), np.ones(n - 1)].astype(int)
+    return make_batch(obs, acts, nxt)
+
+
+def test_one_way_chain_is_learned_quickly_and_asymmetrically():
+    torch.manual_seed(0)
+    batch = one_way_chain()
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    model = QuasimetricDistance(1, latent_dim=32, hidden=64, n_layers=2, component_size=8)
+    model.fit(gd, batch, steps=400, warmup=20, lr=3e-3, eval_every=400, loss="log",
+              local_pairs=64, global_sources=8, global_dests=32, source_pool=16, holdout=0.0,
+              eval_sources=5, eval_dests=16, progress=False)
+    X = np.arange(30, dtype=float)[:, None]
+    P, D = model.pairwise(X, X), gd.pairwise(X, X)
+    fin = np.isfinite(D) & (D > 0)
+    rel = np.abs(P[fin] - D[fin]) / D[fin]
+    assert np.median(rel) < 0.15
+    # forward is short, backward is unreachable: the model must be large there
+    back = ~np.isfinite(D)
+    assert P[back].mean() > 3 * P[fin].mean()
+    h = model.fit_history_[-1]
+    assert h["step"] == 400 and h["triangle_violations"] == 0
+
+
+def test_save_load_round_trip_gives_identical_outputs(tmp_path):
+    m = QuasimetricDistance(4, head="mrn", latent_dim=16, hidden=32)
+    m.set_normalization(np.random.default_rng(0).normal(3, 2, size=(100, 4)))
+    m.save(tmp_path / "m.pt")
+    n = T.load(tmp_path / "m.pt")
+    X = np.random.default_rng(1).normal(size=(20, 4))
+    np.testing.assert_array_equal(m.pairwise(X, X), n.pairwise(X, X))
+    assert n.config == m.config
+    ckpt = torch.load(tmp_path / "m.pt", weights_only=True)
+    assert ckpt["format_version"] == 1 and ckpt["kind"] == "QuasimetricDistance"
+
+
+def test_bad_checkpoints_and_dimensions(tmp_path):
+    with pytest.raises(ValueError, match="does not exist"):
+        T.load(tmp_path / "missing.pt")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="junk.pt.*truncated, corrupted"):
+        T.load(tmp_path / "junk.pt")
+    torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
+    with pytest.raises(ValueError, match="other.pt.*not a tsdl_torch checkpoint"):
+        T.load(tmp_path / "other.pt")
+    m = QuasimetricDistance(4, latent_dim=16, hidden=16)
+    m.save(tmp_path / "ok.pt")
+    data = torch.load(tmp_path / "ok.pt", weights_only=True)
+    data["format_version"] = 99
+    torch.save(data, tmp_path / "new.pt")
+    with pytest.raises(ValueError, match="format version 99, newer"):
+        T.load(tmp_path / "new.pt")
+    with pytest.raises(ValueError, match="X must have 4 features"):
+        m.pairwise(np.zeros((2, 3)), np.zeros((2, 4)))
+    gd = T.GraphDistance(T.TSDLGraph.build(one_way_chain(), 0.5))
+    with pytest.raises(ValueError, match="state_dim=4"):
+        m.fit(gd, steps=1)
+    with pytest.raises(ValueError, match="head must be one of"):
+        QuasimetricDistance(4, head="pqe")
+
+
+def test_pool_search_agrees_with_exhaustive_on_a_small_problem():
+    torch.manual_seed(0)
+    m = QuasimetricDistance(2, latent_dim=32, hidden=32, pool=64, exhaustive_pairs=0)
+    rng = np.random.default_rng(0)
+    targets = rng.uniform(-1, 1, (400, 2))
+    queries = rng.uniform(-1, 1, (30, 2))
+    d_pool, i_pool = m.index(targets).query(queries, 5)
+    d_ex, i_ex = m.index(targets, search="exhaustive").query(queries, 5)
+    P = m.pairwise(queries, targets)
+    np.testing.assert_allclose(np.sort(P, 1)[:, :5], d_ex, rtol=1e-6)
+    np.testing.assert_allclose(P[np.arange(30)[:, None], i_pool], d_pool, rtol=1e-6)
+    assert (d_pool >= d_ex - 1e-9).all()  # the pool can only miss, never beat, the exact top-k
+    d, i = m.index(targets[:3]).query(queries[:2], 5)  # fewer targets than k: padded
+    assert (i[:, 3:] == -1).all() and np.isinf(d[:, 3:]).all()
+
+
+def test_dknn_takes_the_neural_distance_unchanged():
+    batch = one_way_chain()
+    m = QuasimetricDistance(1, latent_dim=16, hidden=16)
+    model = T.DkNN(m, batch, k=2).fit()
+    assert model.q_values([3.0]).shape == (2,)
+
+
+def test_training_script_end_to_end(tmp_path):
+    from train import quasimetric as job
+    out = job.main(["env=cartpole", "n_episodes=6", "epsilon=0.25", "steps=30", "eval_every=15",
+                    "warmup=5", "latent_dim=32", "hidden=32", "local_pairs=64",
+                    "global_sources=4", "global_dests=32", "source_pool=16", "eval_sources=10",
+                    "eval_dests=20", "checkpoint_every=15", "dknn_test_episodes=1",
+                    f"run_root={tmp_path}", "run_name=q", "progress=false"])
+    assert out == 0
+    run = tmp_path / "q"
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["history"][-1]["step"] == 30 and "dknn" in metrics
+    assert (run / "model.pt").exists() and (run / "checkpoint.pt").exists()
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    acc = EventAccumulator(str(run), size_guidance={"images": 0, "histograms": 0}).Reload()
+    scalars = set(acc.Tags()["scalars"])
+    assert {"loss/train", "loss/val", "lr", "pairs/median_rel_error", "pairs/spearman",
+            "pairs/knn_recall", "trajectories/spearman", "eval/triangle_violations",
+            "eval/asymmetry_error"} <= scalars
+    assert {"pairs/predicted", "pairs/true"} <= set(acc.Tags()["histograms"])
+    assert "distance_field" in acc.Tags()["images"]
+    model = T.load(run / "model.pt")
+    assert model.config["latent_dim"] == 32

@@ -1,0 +1,24 @@
+"""The experiments of chapter 6: sweeps over (method, training episodes, seed, parameters).
+
+* :mod:`.methods`: the registry (a method turns a :class:`Cell` into a result row), the DkNN
+  methods ``tsdl`` and ``l2``; :mod:`.rl`: ``ppo`` and ``trpo`` with an episode budget.
+* :mod:`.profiles`: the series (lines of the figures) and the tiny / quick / full profiles.
+* :mod:`.sweep`: planning, resumable per-cell results, runs.csv with the chosen settings.
+* :mod:`.backends`: serial, a local process pool, Ray. :mod:`.plots`: the figures.
+* :mod:`.table61`: Table 6.1 (unsparsified vs sparsified exact distance).
+
+``python -m train.experiments --domain cartpole --quick`` runs a sweep from the command line.
+"""
+from .config import ExperimentConfig, Table61Config
+from .methods import (DKNN_PARAMS, GRAPH_PARAMS, METHODS, THESIS_EPSILON, Cell, CellLog, Method,
+                      get_method, register_distance, register_method)
+from .profiles import PROFILES, SERIES, Profile, Series
+from .rl import EpisodeBudget, PermuteActions, action_permutation, hyperparameters
+from .sweep import ResultStore, plan, run_sweep
+from .table61 import run_table61
+
+__all__ = ["ExperimentConfig", "Table61Config", "Cell", "CellLog", "Method", "METHODS",
+           "DKNN_PARAMS", "GRAPH_PARAMS", "THESIS_EPSILON", "register_method", "register_distance",
+           "get_method", "Profile", "PROFILES", "Series", "SERIES", "PermuteActions",
+           "EpisodeBudget", "action_permutation", "hyperparameters", "ResultStore", "plan",
+           "run_sweep", "run_table61"]

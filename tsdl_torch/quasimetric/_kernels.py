@@ -1,0 +1,64 @@
+"""CPU kernels (numba) that evaluate an IQE head on many pairs without autograd.
+
+Each query's coordinates are sorted once per component (``order``), so a pair costs one pass over
+the latent: the union of the intervals ``[x_j, max(x_j, y_j)]`` is accumulated in order of the
+starts ``x_j``, keeping the running maximal end.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit, prange
+
+
+@njit(inline="always")
+def _iqe_pair(xs, xo, y, n_comp, m, mix, use_max):
+    total = 0.0
+    best = 0.0
+    for c in range(n_comp):
+        base = c * m
+        run = -np.inf
+        length = 0.0
+        for j in range(m):
+            s = xs[base + j]
+            e = y[base + xo[base + j]]
+            if e < s:
+                e = s
+            lo = s if s > run else run
+            if e > lo:
+                length += e - lo
+            if e > run:
+                run = e
+        total += length
+        if length > best:
+            best = length
+    if use_max:
+        return mix * best + (1.0 - mix) * total / n_comp
+    return total
+
+
+@njit(parallel=True, cache=True)
+def iqe_pairs(xs, xo, Y, q, t, n_comp, m, mix, use_max):
+    """d(X[q[p]], Y[t[p]]) for every pair p; ``xs``/``xo`` are the sorted query latents."""
+    out = np.empty(q.shape[0], np.float64)
+    for p in prange(q.shape[0]):
+        out[p] = _iqe_pair(xs[q[p]], xo[q[p]], Y[t[p]], n_comp, m, mix, use_max)
+    return out
+
+
+@njit(parallel=True, cache=True)
+def iqe_matrix(xs, xo, Y, n_comp, m, mix, use_max):
+    """All distances from the sorted queries to the rows of Y: ``(len(xs), len(Y))``."""
+    out = np.empty((xs.shape[0], Y.shape[0]), np.float64)
+    for i in prange(xs.shape[0]):
+        for j in range(Y.shape[0]):
+            out[i, j] = _iqe_pair(xs[i], xo[i], Y[j], n_comp, m, mix, use_max)
+    return out
+
+
+def sort_components(X, m):
+    """Sort each query's coordinates within components of size m: (values, local order)."""
+    n, dim = X.shape
+    Z = X.reshape(n, dim // m, m)
+    order = np.argsort(Z, axis=-1, kind="stable")
+    return (np.take_along_axis(Z, order, -1).reshape(n, dim).astype(np.float64),
+            order.reshape(n, dim).astype(np.int64))

@@ -1,0 +1,229 @@
+"""Fitting a QuasimetricDistance to exact TSDL distances, and its held-out metrics."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from scipy.stats import spearmanr
+
+from ..checkpoint import load_checkpoint, save_checkpoint
+from ..config import TrainConfig, make_config
+from ..distances import GraphDistance
+from .targets import PairData
+
+
+def lr_factor(step, cfg):
+    if step < cfg.warmup:
+        return (step + 1) / cfg.warmup
+    t = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
+    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t))
+
+
+def pair_loss(pred, true, cfg, d_hi):
+    """Per-pair loss; ``d_hi`` is the largest finite distance (the hinge for unreachable pairs)."""
+    finite = torch.isfinite(true)
+    if cfg.loss == "discounted":
+        g = cfg.loss_gamma
+        return (g ** pred - torch.where(finite, g ** torch.where(finite, true, 0.0), 0.0)) ** 2
+    t = torch.where(finite, true, 0.0)
+    if cfg.loss == "mse":
+        err = (pred - t) ** 2
+        hinge = torch.relu(d_hi - pred) ** 2
+    else:
+        err = (torch.log1p(pred) - torch.log1p(t)) ** 2
+        hinge = torch.relu(math.log1p(d_hi) - torch.log1p(pred)) ** 2
+    return torch.where(finite, err, hinge)
+
+
+def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_dir=None,
+        resume=False, progress=True, **options):
+    """Train ``model`` to regress the exact distances of ``graph_distance``.
+
+    ``cfg`` is a :class:`TrainConfig` (or give its fields as keyword options). ``transitions``
+    (the batch the graph was built from) gives the episodes of the held-out trajectory split
+    and the actions of the k-nearest recall. With ``run_dir``, ``model.pt`` keeps the best model
+    on the validation loss and ``checkpoint.pt`` a resumable state every ``checkpoint_every``
+    steps; ``resume=True`` continues from it with the same optimiser state and data order.
+    ``writer`` (a TensorBoard SummaryWriter) receives the losses, the metrics and the learning
+    rate. Returns the history: a list of evaluation dicts.
+    """
+    if not isinstance(graph_distance, GraphDistance):
+        raise ValueError(f"graph_distance must be a GraphDistance; got {type(graph_distance).__name__}")
+    if graph_distance.dim != model.dim:
+        raise ValueError(f"the graph's states have {graph_distance.dim} features but the model "
+                         f"expects state_dim={model.dim}")
+    if cfg is None:
+        cfg = make_config(TrainConfig, options)
+    elif options:
+        cfg = make_config(TrainConfig, {**dataclasses.asdict(cfg), **options})
+    if cfg.threads:
+        torch.set_num_threads(cfg.threads)
+    device = model.device
+    rng = np.random.default_rng(cfg.seed)
+    data = PairData(graph_distance, transitions, rng, holdout=cfg.holdout, k_local=cfg.k_local,
+                    eval_sources=cfg.eval_sources, eval_dests=cfg.eval_dests, eval_k=cfg.eval_k,
+                    n_candidates=cfg.n_candidates)
+    states = torch.as_tensor(graph_distance.graph.states_, dtype=torch.float32, device=device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
+    ckpt = Path(run_dir) / "checkpoint.pt" if run_dir is not None else None
+    history, best, start = [], math.inf, 0
+    finite_all = data.local_d[np.isfinite(data.local_d)]
+
+    if resume and ckpt is not None and ckpt.exists():
+        state = load_checkpoint(ckpt, "QuasimetricTraining", map_location=device)
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["optimizer"])
+        sched.load_state_dict(state["scheduler"])
+        rng.bit_generator.state = state["rng"]
+        data.pool_src = np.asarray(state["pool_src"])
+        data.pool_rows = data.rows_for(data.pool_src)
+        history, best, start = state["history"], state["best"], state["step"]
+        d_hi = state["d_hi"]
+    else:
+        model.set_normalization(graph_distance.graph.states_[data.train_nodes])
+        data.refresh_pool(rng, cfg.source_pool)
+        _init_scale(model, data, rng, states, cfg)
+        # the hinge level for unreachable pairs: the largest finite distance seen at the start
+        d_hi = float(max(np.nanmax(np.where(np.isfinite(data.pool_rows), data.pool_rows, np.nan)),
+                         finite_all.max() if len(finite_all) else 1.0))
+
+    from tqdm.auto import tqdm
+    bar = tqdm(total=cfg.steps, initial=start, desc="fit quasimetric", disable=not progress)
+    t0 = time.perf_counter()
+    step = start
+    model.train()
+    while step < cfg.steps:
+        if step > 0 and step % cfg.refresh_every == 0:
+            data.refresh_pool(rng, cfg.source_pool, cfg.refresh_count)
+        loss = _step(model, data, rng, states, cfg, d_hi, device)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        step += 1
+        bar.update(1)
+        if writer is not None and step % 10 == 0:
+            writer.add_scalar("loss/train", loss.item(), step)
+            writer.add_scalar("lr", opt.param_groups[0]["lr"], step)
+        if step % 50 == 0:
+            bar.set_postfix(loss=f"{loss.item():.3g}")
+        out_of_time = cfg.time_limit is not None and time.perf_counter() - t0 > cfg.time_limit
+        if step % cfg.eval_every == 0 or step == cfg.steps or out_of_time:
+            metrics = evaluate_model(model, data, cfg, d_hi)
+            metrics.update(step=step, seconds=time.perf_counter() - t0)
+            history.append(metrics)
+            if writer is not None:
+                for key, v in metrics.items():
+                    if key not in ("step",):
+                        writer.add_scalar(key if "/" in key else f"eval/{key}", v, step)
+            if run_dir is not None and metrics["loss/val"] < best:
+                best = metrics["loss/val"]
+                model.save(Path(run_dir) / "model.pt", extra=dict(step=step, metrics=metrics))
+            model.train()
+        if ckpt is not None and (step % cfg.checkpoint_every == 0 or step == cfg.steps
+                                 or out_of_time):
+            save_checkpoint(ckpt, "QuasimetricTraining", dict(
+                model=model.state_dict(), optimizer=opt.state_dict(),
+                scheduler=sched.state_dict(), rng=rng.bit_generator.state,
+                pool_src=data.pool_src.tolist(), history=history, best=best, step=step,
+                d_hi=d_hi, config=dataclasses.asdict(cfg)))
+        if out_of_time:
+            break
+    bar.close()
+    model.eval()
+    model.fit_history_ = history
+    model.pair_data_ = data
+    return history
+
+
+def _init_scale(model, data, rng, states, cfg):
+    """Start the output scale at the typical target distance, so early steps are not wasted."""
+    s, t, d = data.global_batch(rng, 8, 256)
+    with torch.no_grad():
+        pred = model(states[s][:, None], states[t][None]).cpu().numpy().ravel()
+    d = d.ravel()
+    ok = np.isfinite(d) & (pred > 0)
+    if ok.any():
+        model.log_scale.data += float(np.log(np.median(d[ok]) / np.median(pred[ok])))
+
+
+def _step(model, data, rng, states, cfg, d_hi, device):
+    s, t, d = data.global_batch(rng, cfg.global_sources, cfg.global_dests)
+    # encode each state once: the global pairs are a sources x destinations grid
+    zs, zt = model.encode(states[s]), model.encode(states[t])
+    pred = model.latent_distance(zs[:, None], zt[None])
+    loss = pair_loss(pred, torch.as_tensor(d, dtype=torch.float32, device=device), cfg, d_hi).mean()
+    parts = []
+    if cfg.local_pairs:
+        parts.append(data.local_batch(rng, cfg.local_pairs))
+    if cfg.candidate_pairs:
+        per = 16
+        parts.append(data.candidate_batch(rng, max(1, cfg.candidate_pairs // per), per))
+    for ls, lt, ld in parts:
+        if len(ls):
+            pl = model(states[ls], states[lt])
+            loss = loss + cfg.local_weight * pair_loss(
+                pl, torch.as_tensor(ld, dtype=torch.float32, device=device), cfg, d_hi).mean()
+    return loss
+
+
+@torch.no_grad()
+def evaluate_model(model, data, cfg, d_hi):
+    """Held-out metrics on both splits (prefixes ``pairs/`` and ``trajectories/``)."""
+    model.eval()
+    Z = model.latents(data.gd.graph.states_)
+    out = {}
+    for name, sp in data.splits.items():
+        pred = model.latent_pairs(Z, Z, sp["src"], sp["dst"])
+        true = sp["d"]
+        loss = pair_loss(torch.as_tensor(pred), torch.as_tensor(true), cfg, d_hi).mean().item()
+        fin = np.isfinite(true)
+        pos = fin & (true > 0)
+        out[f"{name}/loss"] = loss
+        out[f"{name}/mae"] = float(np.abs(pred[fin] - true[fin]).mean()) if fin.any() else np.nan
+        out[f"{name}/median_rel_error"] = float(np.median(np.abs(pred[pos] - true[pos]) / true[pos]))
+        out[f"{name}/spearman"] = float(spearmanr(pred[fin], true[fin]).statistic)
+        out[f"{name}/unreachable"] = int((~fin).sum())
+        if (~fin).any():
+            out[f"{name}/unreachable_above_max"] = float((pred[~fin] > d_hi).mean())
+        out[f"{name}/knn_recall"], out[f"{name}/knn_recall_exhaustive"] = _knn_recall(
+            model, Z, data, name)
+    out["loss/val"] = out["pairs/loss"]
+    # triangle inequality on random triples, asymmetry error among the validation sources
+    rng = np.random.default_rng(0)
+    x, y, z = (rng.integers(len(Z), size=2000) for _ in range(3))
+    dxy, dyz, dxz = (model.latent_pairs(Z, Z, a, b) for a, b in ((x, y), (y, z), (x, z)))
+    out["triangle_violations"] = float((dxz > dxy + dyz + 1e-4 * (1 + dxz)).mean())
+    src, vv = data.asym
+    P = model.latent_pairwise(Z[src], Z[src])
+    both = np.isfinite(vv) & np.isfinite(vv.T)
+    np.fill_diagonal(both, False)
+    if both.any():
+        err = (P - P.T)[both] - (vv[both] - vv.T[both])
+        out["asymmetry_error"] = float(np.abs(err).mean())
+    return {k: float(v) for k, v in out.items()}  # plain floats: checkpoints load weights_only
+
+
+def _knn_recall(model, Z, data, name):
+    """Recall of the true k nearest training samples (per action): (through the pool search,
+    exhaustive over all samples)."""
+    src, _ = data.knn_queries[name]
+    states = data.gd.graph.states_
+    k = data.knn_k
+    hits = np.zeros(2)
+    total = 0
+    for nodes, true_order, finite in data.knn_truth[name]:
+        kk = min(k, len(nodes))
+        exhaustive = np.argsort(model.latent_pairwise(Z[src], Z[nodes]), axis=1, kind="stable")[:, :kk]
+        _, pooled = model.index(states[nodes], search="pool").query(states[src], kk)
+        for r in range(len(src)):
+            t = set(true_order[r][finite[r]].tolist())
+            if t:
+                hits += [len(t & set(pooled[r].tolist())), len(t & set(exhaustive[r].tolist()))]
+                total += len(t)
+    return tuple(hits / total) if total else (float("nan"), float("nan"))

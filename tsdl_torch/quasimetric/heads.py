@@ -1,0 +1,158 @@
+"""Distance heads on pairs of latents: IQE and MRN (quasimetrics), and two baselines.
+
+Every head maps two broadcastable latents ``x`` ``[..., dim]`` and ``y`` ``[..., dim]`` to a
+distance ``[...]``. :class:`Head` fixes ``forward`` (shape checks, broadcasting) and subclasses
+implement ``_distance`` on broadcast tensors.
+
+IQE and MRN are quasimetrics by construction: d(x, x) = 0, d >= 0 and the triangle inequality hold
+for any weights and inputs. The MLP head (unconstrained) and the L2 head (symmetric) exist only
+as baselines for comparison.
+"""
+from __future__ import annotations
+
+import numbers
+
+import torch
+from torch import nn
+
+from .._checks import check_choice, check_scalar
+
+
+class Head(nn.Module):
+    """Base class of distance heads.
+
+    Shape:
+        x: ``(..., dim)``, y: ``(..., dim)`` (broadcastable) -> ``(...)``.
+    """
+
+    quasimetric = False  # whether d(x,x)=0, d>=0 and the triangle inequality hold by construction
+
+    def __init__(self, dim):
+        super().__init__()
+        self.dim = check_scalar(dim, "dim", numbers.Integral, low=1)
+
+    def forward(self, x, y):
+        if x.shape[-1] != self.dim or y.shape[-1] != self.dim:
+            raise ValueError(f"{type(self).__name__} expects latents of size {self.dim}; got "
+                             f"x {tuple(x.shape)} and y {tuple(y.shape)}")
+        x, y = torch.broadcast_tensors(x, y)
+        return self._distance(x, y)
+
+    def _distance(self, x, y):
+        raise NotImplementedError
+
+    def extra_repr(self):
+        return f"dim={self.dim}, quasimetric={self.quasimetric}"
+
+
+def interval_union_length(x, y):
+    """Total length of the union of the intervals ``[x_j, max(x_j, y_j)]`` over the last axis.
+
+    The intervals are visited in order of their starts ``x_j``; the part of interval j not covered
+    by earlier ones is ``[max(x_j, M), e_j]`` with M the largest earlier end, since all earlier
+    intervals start no later than ``x_j``.
+
+    Shape:
+        x, y: ``(..., m)`` (same shape) -> ``(...)``.
+    """
+    xs, order = x.sort(dim=-1)
+    end = torch.maximum(xs, y.gather(-1, order))
+    prev_end = torch.cummax(end, dim=-1).values
+    prev_end = torch.cat([torch.full_like(prev_end[..., :1], float("-inf")), prev_end[..., :-1]], -1)
+    return torch.relu(end - torch.maximum(xs, prev_end)).sum(-1)
+
+
+class IQE(Head):
+    """Interval quasimetric embedding (Wang & Isola, 2022).
+
+    The latent is split into ``dim // component_size`` components; component i of d(x, y) is the
+    length of the union of the intervals ``[x_j, max(x_j, y_j)]`` over its coordinates. Components
+    are reduced by ``"sum"`` or ``"maxmean"`` (``a * max + (1 - a) * mean`` with a learned
+    ``a`` in (0, 1)). Both reductions keep the quasimetric properties.
+
+    Shape:
+        x, y: ``(..., dim)`` -> ``(...)``.
+    """
+
+    quasimetric = True
+
+    def __init__(self, dim, component_size=8, reduction="maxmean"):
+        super().__init__(dim)
+        self.component_size = check_scalar(component_size, "component_size", numbers.Integral,
+                                           low=1, high=dim)
+        if dim % component_size:
+            raise ValueError(f"dim must be a multiple of component_size={component_size}; "
+                             f"got dim={dim}")
+        self.reduction = check_choice(reduction, "reduction", ("sum", "maxmean"))
+        self.n_components = dim // component_size
+        if reduction == "maxmean":
+            self.mix_logit = nn.Parameter(torch.zeros(()))
+
+    def components(self, x, y):
+        shape = (*x.shape[:-1], self.n_components, self.component_size)
+        return interval_union_length(x.reshape(shape), y.reshape(shape))
+
+    def _distance(self, x, y):
+        c = self.components(x, y)
+        if self.reduction == "sum":
+            return c.sum(-1)
+        a = torch.sigmoid(self.mix_logit)
+        return a * c.amax(-1) + (1 - a) * c.mean(-1)
+
+    def extra_repr(self):
+        return (f"{super().extra_repr()}, n_components={self.n_components}, "
+                f"component_size={self.component_size}, reduction={self.reduction!r}")
+
+
+class MRN(Head):
+    """Metric residual network with p = 1: a symmetric L1 part plus an asymmetric max part.
+
+    The first ``sym_dim`` coordinates give ``|x - y|_1``, the rest ``max_j relu(x_j - y_j)``; both
+    are quasimetrics and so is their sum. (MRN's p = 2 variant, a squared distance, breaks the
+    triangle inequality and is not offered.)
+
+    Shape:
+        x, y: ``(..., dim)`` -> ``(...)``.
+    """
+
+    quasimetric = True
+
+    def __init__(self, dim, sym_dim=None):
+        super().__init__(dim)
+        if dim < 2:
+            raise ValueError(f"dim must be >= 2 for MRN (a symmetric and an asymmetric part); got {dim}")
+        self.sym_dim = dim // 2 if sym_dim is None else check_scalar(
+            sym_dim, "sym_dim", numbers.Integral, low=1, high=dim - 1)
+
+    def _distance(self, x, y):
+        s = self.sym_dim
+        sym = (x[..., :s] - y[..., :s]).abs().sum(-1)
+        asym = torch.relu(x[..., s:] - y[..., s:]).amax(-1)
+        return sym + asym
+
+    def extra_repr(self):
+        return f"{super().extra_repr()}, sym_dim={self.sym_dim}"
+
+
+class MLPHead(Head):
+    """Baseline: an unconstrained MLP on ``(x, y)`` with a softplus output (d >= 0 only)."""
+
+    def __init__(self, dim, hidden=256):
+        super().__init__(dim)
+        self.hidden = check_scalar(hidden, "hidden", numbers.Integral, low=1)
+        self.net = nn.Sequential(nn.Linear(2 * dim, hidden), nn.SiLU(), nn.Linear(hidden, hidden),
+                                 nn.SiLU(), nn.Linear(hidden, 1), nn.Softplus())
+
+    def _distance(self, x, y):
+        return self.net(torch.cat([x, y], -1)).squeeze(-1)
+
+
+class L2Head(Head):
+    """Baseline: the symmetric embedding distance ``|x - y|_2``."""
+
+    def _distance(self, x, y):
+        # the epsilon keeps the gradient finite at x == y
+        return ((x - y).pow(2).sum(-1) + 1e-12).sqrt() - 1e-6
+
+
+HEADS = {"iqe": IQE, "mrn": MRN, "mlp": MLPHead, "l2": L2Head}

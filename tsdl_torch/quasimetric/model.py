@@ -1,0 +1,255 @@
+"""QuasimetricDistance: an encoder and a quasimetric head, behind the one distance interface."""
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from torch import nn
+
+from .._checks import check_choice, check_scalar
+from ..checkpoint import load_checkpoint, save_checkpoint
+from ..distances import Distance, NeighborIndex, _check_k
+from . import _kernels
+from .heads import HEADS, IQE
+
+KIND = "QuasimetricDistance"
+
+
+class QuasimetricDistance(nn.Module, Distance):
+    """A neural (quasi)metric ``d(x, y) = scale * head(encoder(x), encoder(y))`` on states.
+
+    The encoder is an MLP on standardised states; the head is one of ``"iqe"`` (default),
+    ``"mrn"`` (quasimetrics by construction), or the baselines ``"mlp"`` (unconstrained) and
+    ``"l2"`` (symmetric). It is trained with :meth:`fit` to regress exact TSDL graph distances,
+    and then answers the same ``pairwise`` / ``index`` interface as ``GraphDistance``, for any
+    state, without a graph.
+
+    k-nearest queries (``index(targets).query(X, k)``) re-rank a candidate pool: the ``pool``
+    targets nearest to the query in standardised state space (a KD-tree), which is where a
+    transition-count neighbour lies, since every path of d transitions covers at most d times the
+    longest transition in L2. ``index(targets, search="exhaustive")`` (and, by default, a small
+    problem of at most ``exhaustive_pairs`` query-target pairs) evaluates the head on every pair
+    instead: the reference the pool is measured against. On the CPU the IQE head runs through a compiled kernel that sorts each
+    query's coordinates once.
+
+    Parameters
+    ----------
+    state_dim : int
+    head : {"iqe", "mrn", "mlp", "l2"}
+    latent_dim : int
+    hidden : int
+        Width of the encoder's hidden layers.
+    n_layers : int
+        Number of hidden layers.
+    component_size : int
+        IQE coordinates per component.
+    reduction : {"maxmean", "sum"}
+        IQE component reduction.
+    pool : int
+        Candidate pool size per query for k-nearest queries.
+    exhaustive_pairs : int
+        Problems with at most this many pairs are searched exhaustively.
+
+    Shape:
+        ``forward(x, y)``: states ``(..., state_dim)`` broadcastable -> ``(...)``.
+    """
+
+    def __init__(self, state_dim, head="iqe", latent_dim=256, hidden=256, n_layers=3,
+                 component_size=8, reduction="maxmean", pool=128, exhaustive_pairs=20_000_000):
+        super().__init__()
+        self.config = dict(
+            state_dim=check_scalar(state_dim, "state_dim", numbers.Integral, low=1),
+            head=check_choice(head, "head", HEADS),
+            latent_dim=check_scalar(latent_dim, "latent_dim", numbers.Integral, low=2),
+            hidden=check_scalar(hidden, "hidden", numbers.Integral, low=1),
+            n_layers=check_scalar(n_layers, "n_layers", numbers.Integral, low=1),
+            component_size=check_scalar(component_size, "component_size", numbers.Integral, low=1),
+            reduction=check_choice(reduction, "reduction", ("maxmean", "sum")),
+            pool=check_scalar(pool, "pool", numbers.Integral, low=1),
+            exhaustive_pairs=check_scalar(exhaustive_pairs, "exhaustive_pairs", numbers.Integral,
+                                          low=0))
+        self.dim = state_dim
+        layers, width = [], state_dim
+        for _ in range(n_layers):
+            layers += [nn.Linear(width, hidden), nn.SiLU()]
+            width = hidden
+        layers.append(nn.Linear(width, latent_dim))
+        self.encoder = nn.Sequential(*layers)
+        if head == "iqe":
+            self.head = IQE(latent_dim, component_size, reduction)
+        else:
+            self.head = HEADS[head](latent_dim)
+        self.register_buffer("state_mean", torch.zeros(state_dim))
+        self.register_buffer("state_std", torch.ones(state_dim))
+        self.log_scale = nn.Parameter(torch.zeros(()))  # a positive scale keeps the axioms
+
+    def extra_repr(self):
+        return ", ".join(f"{k}={v!r}" for k, v in self.config.items())
+
+    @property
+    def device(self):
+        return self.state_mean.device
+
+    def set_normalization(self, states):
+        """Standardise inputs with the mean and std of ``states`` (constant features keep std 1)."""
+        s = torch.as_tensor(np.asarray(states), dtype=torch.float32)
+        std = s.std(0)
+        self.state_mean.copy_(s.mean(0))
+        self.state_std.copy_(torch.where(std > 0, std, torch.ones_like(std)))
+
+    # -- torch side ------------------------------------------------------------------------------
+    def encode(self, x):
+        """Latents of states. Shape: ``(..., state_dim)`` -> ``(..., latent_dim)``."""
+        if x.shape[-1] != self.dim:
+            raise ValueError(f"states must have {self.dim} features (the state dimension); got "
+                             f"shape {tuple(x.shape)}")
+        return self.encoder((x - self.state_mean) / self.state_std)
+
+    def latent_distance(self, zx, zy):
+        """Distances between latents. Shape: ``(..., latent_dim)`` broadcastable -> ``(...)``."""
+        return self.log_scale.exp() * self.head(zx, zy)
+
+    def forward(self, x, y):
+        return self.latent_distance(self.encode(x), self.encode(y))
+
+    # -- numpy side: the distance interface ------------------------------------------------------
+    @torch.no_grad()
+    def latents(self, X, chunk=65536):
+        """Encode states (numpy ``(n, d)``) into a float64 numpy array ``(n, latent_dim)``."""
+        X = self._states(X, "X")
+        out = [self.encode(torch.as_tensor(X[i:i + chunk], dtype=torch.float32,
+                                           device=self.device)).double().cpu().numpy()
+               for i in range(0, len(X), chunk)]
+        return np.concatenate(out) if out else np.empty((0, self.config["latent_dim"]))
+
+    def _iqe_fast(self):
+        return isinstance(self.head, IQE) and self.device.type == "cpu"
+
+    def _iqe_args(self):
+        h = self.head
+        mix = float(torch.sigmoid(h.mix_logit)) if h.reduction == "maxmean" else 1.0
+        return h.n_components, h.component_size, mix, h.reduction == "maxmean"
+
+    @torch.no_grad()
+    def latent_pairwise(self, ZX, ZY, chunk=2048):
+        """All distances between two sets of latents (numpy) -> ``(len(ZX), len(ZY))``."""
+        scale = float(self.log_scale.exp())
+        if self._iqe_fast():
+            xs, xo = _kernels.sort_components(ZX, self.head.component_size)
+            return scale * _kernels.iqe_matrix(xs, xo, ZY, *self._iqe_args())
+        zy = torch.as_tensor(ZY, dtype=torch.float32, device=self.device)
+        rows = max(1, chunk * 256 // max(1, len(ZY)))
+        out = []
+        for i in range(0, len(ZX), rows):
+            zx = torch.as_tensor(ZX[i:i + rows], dtype=torch.float32, device=self.device)
+            out.append(self.latent_distance(zx[:, None], zy[None]).double().cpu().numpy())
+        return np.concatenate(out) if out else np.empty((0, len(ZY)))
+
+    @torch.no_grad()
+    def latent_pairs(self, ZX, ZY, q, t, chunk=65536):
+        """Distances of the listed pairs ``(ZX[q[p]], ZY[t[p]])`` -> ``(len(q),)``."""
+        if self._iqe_fast():
+            xs, xo = _kernels.sort_components(ZX, self.head.component_size)
+            return float(self.log_scale.exp()) * _kernels.iqe_pairs(
+                xs, xo, ZY, q.astype(np.int64), t.astype(np.int64), *self._iqe_args())
+        out = []
+        for i in range(0, len(q), chunk):
+            zx = torch.as_tensor(ZX[q[i:i + chunk]], dtype=torch.float32, device=self.device)
+            zy = torch.as_tensor(ZY[t[i:i + chunk]], dtype=torch.float32, device=self.device)
+            out.append(self.latent_distance(zx, zy).double().cpu().numpy())
+        return np.concatenate(out) if out else np.empty(0)
+
+    def pairwise(self, X, Y):
+        return self.latent_pairwise(self.latents(X), self.latents(Y))
+
+    def index(self, targets, search="auto"):
+        """k-nearest search over ``targets``; ``search`` is "auto", "pool" or "exhaustive"."""
+        check_choice(search, "search", ("auto", "pool", "exhaustive"))
+        return _LatentIndex(self, self._states(targets, "targets"), search)
+
+    # -- training and files ----------------------------------------------------------------------
+    def fit(self, graph_distance, transitions=None, **train_options):
+        """Train on exact distances of ``graph_distance``; see :func:`tsdl_torch.quasimetric.fit`."""
+        from .fit import fit
+        fit(self, graph_distance, transitions=transitions, **train_options)
+        return self
+
+    def save(self, path, extra=None):
+        """Write config, state normalisation and weights to one checkpoint file."""
+        save_checkpoint(path, KIND, dict(config=dict(self.config),
+                                         state_dict={k: v.detach().cpu() for k, v in
+                                                     self.state_dict().items()},
+                                         extra=extra or {}))
+
+    @classmethod
+    def load(cls, path, device=None):
+        data = load_checkpoint(path, KIND)
+        try:
+            model = cls(**data["config"])
+            model.load_state_dict(data["state_dict"])
+        except (KeyError, TypeError, RuntimeError, ValueError) as exc:
+            raise ValueError(f"checkpoint {str(path)!r} does not match QuasimetricDistance: {exc}") from exc
+        model.eval()
+        model.checkpoint_extra_ = data.get("extra", {})
+        if device is not None:
+            model.to(device)
+        return model
+
+
+def load(path, device=None):
+    """Load a :class:`QuasimetricDistance` saved by ``save`` (CPU when no GPU is present)."""
+    return QuasimetricDistance.load(path, device=device)
+
+
+class _LatentIndex(NeighborIndex):
+    """Targets encoded once; queries re-rank a state-space candidate pool (or go exhaustive)."""
+
+    def __init__(self, model, targets, search):
+        self.model = model
+        self.n_targets = len(targets)
+        self.search = search
+        self.latents_ = model.latents(targets)
+        std = model.state_std.double().cpu().numpy()
+        self._std = std
+        self.tree_ = cKDTree(targets / std)
+
+    def query(self, X, k):
+        _check_k(k)
+        X = self.model._states(X, "X")
+        ZX = self.model.latents(X)
+        n, m = len(X), self.n_targets
+        kk = min(k, m)
+        small = n * m <= self.model.config["exhaustive_pairs"]
+        if self.search == "exhaustive" or (self.search == "auto" and small):
+            d = np.empty((n, kk))
+            i = np.empty((n, kk), np.int64)
+            rows = max(1, 2_000_000 // max(m, 1))
+            for s in range(0, n, rows):
+                D = self.model.latent_pairwise(ZX[s:s + rows], self.latents_)
+                d[s:s + rows], i[s:s + rows] = _topk(D, kk)
+        else:
+            c = min(max(self.model.config["pool"], kk), m)
+            _, cand = self.tree_.query(X / self._std, k=c)
+            cand = cand.reshape(n, c)
+            q = np.repeat(np.arange(n), c)
+            D = self.model.latent_pairs(ZX, self.latents_, q, cand.ravel()).reshape(n, c)
+            dd, jj = _topk(D, kk)
+            d, i = dd, np.take_along_axis(cand, jj, 1)
+        if kk < k:  # fewer targets than k: pad as the interface says
+            d = np.concatenate([d, np.full((n, k - kk), np.inf)], 1)
+            i = np.concatenate([i, np.full((n, k - kk), -1, np.int64)], 1)
+        return d, i
+
+
+def _topk(D, k):
+    """The k smallest entries of each row, sorted (ties by column)."""
+    if k < D.shape[1]:
+        part = np.argpartition(D, k - 1, axis=1)[:, :k]
+    else:
+        part = np.broadcast_to(np.arange(D.shape[1]), D.shape).copy()
+    vals = np.take_along_axis(D, part, 1)
+    order = np.argsort(vals, axis=1, kind="stable")
+    idx = np.take_along_axis(part, order, 1)
+    return np.take_along_axis(D, idx, 1), idx

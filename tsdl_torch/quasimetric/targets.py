@@ -1,0 +1,197 @@
+"""Training targets and evaluation splits drawn from an exact TSDL graph.
+
+* Local pairs: each training node's bounded-search neighbourhood (its ``k_local`` nearest training
+  nodes under the graph distance), computed once with the search kernel.
+* Global pairs: full Dijkstra rows from a pool of random training sources, refreshed during
+  training, paired with uniformly drawn training destinations.
+* Candidate pairs: the same rows paired with each source's nearest states in scaled state space,
+  which are what a pool search re-ranks: near in L2, sometimes far in transitions.
+* Unreachable pairs (distance ``inf``) are kept and counted; each loss says how it treats them.
+
+Two held-out splits measure generalisation: unseen pairs of training states (sources never used
+for training), and pairs that involve states of whole held-out episodes (never seen in training;
+the case the landmark extension approximates). Ground truth for both is the full graph.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.sparse.csgraph import dijkstra
+
+from .._search import bounded_knn
+
+
+def _rows(graph, sources):
+    return dijkstra(graph.adjacency_, directed=True, indices=np.asarray(sources))
+
+
+def local_table(gd, sources, target_mask, k):
+    """k nearest target nodes (excluding the source itself) of each source: (dist, node)."""
+    n = gd.graph.n_nodes
+    targets = np.flatnonzero(target_mask)
+    tptr = np.zeros(n + 1, np.int64)
+    np.cumsum(target_mask.astype(np.int64), out=tptr[1:])
+    # the target ids handed to the kernel are the node ids themselves
+    d, node = bounded_knn(*gd._csr, np.asarray(sources, np.int64), tptr, targets.astype(np.int64),
+                          k + 1, 16)
+    self_hit = node == np.asarray(sources)[:, None]
+    # drop the source itself (distance 0) and keep k entries
+    order = np.argsort(self_hit, axis=1, kind="stable")[:, :k]
+    return np.take_along_axis(d, order, 1), np.take_along_axis(node, order, 1)
+
+
+class PairData:
+    """Node splits, the local table, the global source pool and the fixed evaluation sets."""
+
+    def __init__(self, gd, transitions, rng, *, holdout, k_local, eval_sources, eval_dests,
+                 eval_k, n_candidates=128):
+        g = gd.graph
+        self._tree, self.n_candidates = None, n_candidates
+        self.gd, self.n = gd, g.n_nodes
+        held = np.zeros(self.n, bool)
+        self.sample_nodes = None
+        if transitions is not None:
+            if len(transitions) != len(g.sample_nodes_):
+                raise ValueError("transitions must be the batch the graph was built from; got "
+                                 f"{len(transitions)} transitions for {len(g.sample_nodes_)} samples")
+            self.actions = transitions.actions
+            if holdout > 0 and transitions.episodes is not None:
+                eps = np.unique(transitions.episodes)
+                n_held = max(1, int(round(holdout * len(eps)))) if len(eps) > 1 else 0
+                held_eps = rng.choice(eps, n_held, replace=False)
+                in_held = np.isin(transitions.episodes, held_eps)
+                held[g.sample_nodes_[in_held]] = True
+                held[g.next_nodes_[in_held]] = True
+                seen = np.zeros(self.n, bool)
+                seen[g.sample_nodes_[~in_held]] = True
+                seen[g.next_nodes_[~in_held]] = True
+                held &= ~seen  # a state also met in a training episode is a training state
+                self.sample_keep = ~in_held
+            else:
+                self.sample_keep = np.ones(len(transitions), bool)
+        else:
+            self.actions = None
+        self.held = held
+        self.train_nodes = np.flatnonzero(~held)
+        n_val = min(eval_sources, max(1, len(self.train_nodes) // 10))
+        self.val_src = np.sort(rng.choice(self.train_nodes, n_val, replace=False))
+        is_src = ~held
+        is_src[self.val_src] = False
+        self.train_src = np.flatnonzero(is_src)
+        if len(self.train_src) == 0:
+            raise ValueError("the graph is too small to train on: no training source nodes left")
+        self.k_local = min(k_local, len(self.train_nodes) - 1)
+        self.local_d, self.local_j = local_table(gd, self.train_src, ~held, max(1, self.k_local))
+        self.local_ok = self.local_j >= 0
+        self._eval_sets(rng, eval_dests, eval_k)
+
+    # -- global pool -------------------------------------------------------------------------------
+    def refresh_pool(self, rng, size, count=None):
+        """Fill the pool of Dijkstra rows, or replace ``count`` random rows of it."""
+        size = min(size, len(self.train_src))
+        if count is None or count >= size:
+            self.pool_src = rng.choice(self.train_src, size, replace=False)
+            self.pool_rows = self.rows_for(self.pool_src)
+            self.pool_cand = self.candidates_for(self.pool_src)
+            return
+        slots = rng.choice(size, count, replace=False)
+        new = rng.choice(self.train_src, count, replace=False)
+        self.pool_src[slots] = new
+        self.pool_rows[slots] = self.rows_for(new)
+        self.pool_cand[slots] = self.candidates_for(new)
+
+    def candidates_for(self, sources):
+        """Columns (into ``train_nodes``) of each source's nearest states in scaled state space:
+        the candidates a pool search re-ranks, near in L2 and possibly far in transitions."""
+        if self._tree is None:
+            from scipy.spatial import cKDTree
+            z = self.gd.graph.states_[self.train_nodes]
+            self._std = np.where(z.std(0) > 0, z.std(0), 1.0)
+            self._tree = cKDTree(z / self._std)
+        c = min(self.n_candidates, len(self.train_nodes))
+        _, cols = self._tree.query(self.gd.graph.states_[sources] / self._std, k=c)
+        return cols.reshape(len(sources), c)
+
+    def candidate_batch(self, rng, n_src, n_per):
+        r = rng.integers(len(self.pool_src), size=n_src)
+        j = rng.integers(self.pool_cand.shape[1], size=(n_src, n_per))
+        cols = self.pool_cand[r[:, None], j]
+        d = self.pool_rows[r[:, None], cols].astype(np.float64)
+        return np.repeat(self.pool_src[r], n_per), self.train_nodes[cols].ravel(), d.ravel()
+
+    def rows_for(self, sources):
+        return _rows(self.gd.graph, sources)[:, self.train_nodes].astype(np.float32)
+
+    def global_batch(self, rng, n_src, n_dst):
+        r = rng.integers(len(self.pool_src), size=n_src)
+        c = rng.integers(len(self.train_nodes), size=n_dst)
+        return self.pool_src[r], self.train_nodes[c], self.pool_rows[np.ix_(r, c)].astype(np.float64)
+
+    def local_batch(self, rng, n):
+        rows = rng.integers(len(self.train_src), size=n)
+        cols = rng.integers(self.local_j.shape[1], size=n)
+        ok = self.local_ok[rows, cols]
+        rows, cols = rows[ok], cols[ok]
+        return self.train_src[rows], self.local_j[rows, cols], self.local_d[rows, cols]
+
+    # -- evaluation sets ---------------------------------------------------------------------------
+    def _eval_sets(self, rng, n_dst, k):
+        g = self.gd.graph
+        self.splits = {}
+        val_rows = _rows(g, self.val_src)
+        self.splits["pairs"] = self._split(rng, self.val_src, val_rows, self.train_nodes, n_dst,
+                                           ~self.held)
+        held_nodes = np.flatnonzero(self.held)
+        if len(held_nodes):
+            hs = np.sort(rng.choice(held_nodes, min(len(self.val_src), len(held_nodes)),
+                                    replace=False))
+            held_rows = _rows(g, hs)
+            sp = self._split(rng, hs, held_rows, self.train_nodes, n_dst, ~self.held)
+            # and from training states into held-out ones
+            c = rng.choice(held_nodes, min(n_dst, len(held_nodes)), replace=False)
+            src2 = np.repeat(self.val_src, len(c))
+            dst2 = np.tile(c, len(self.val_src))
+            d2 = val_rows[:, c].ravel()
+            sp = {key: np.concatenate([sp[key], v]) for key, v in
+                  dict(src=src2, dst=dst2, d=d2).items()}
+            self.splits["trajectories"] = sp
+            self.knn_queries = {"pairs": (self.val_src, val_rows), "trajectories": (hs, held_rows)}
+        else:
+            self.knn_queries = {"pairs": (self.val_src, val_rows)}
+        # asymmetry: both directions among the validation sources
+        vv = val_rows[:, self.val_src]
+        self.asym = (self.val_src, vv)
+        self.knn_k = k
+        self.knn_truth = {name: self._true_knn(src, rows, k) for name, (src, rows) in
+                          self.knn_queries.items()}
+
+    def _split(self, rng, src, rows, dst_pool, n_dst, target_mask):
+        c = rng.choice(dst_pool, min(n_dst, len(dst_pool)), replace=False)
+        s = np.repeat(src, len(c))
+        t = np.tile(c, len(src))
+        d = rows[:, c].ravel()
+        ld, lj = local_table(self.gd, src, target_mask, min(8, self.k_local))
+        ok = lj >= 0
+        s = np.concatenate([s, np.repeat(src, lj.shape[1])[ok.ravel()]])
+        t = np.concatenate([t, lj[ok]])
+        d = np.concatenate([d, ld[ok]])
+        return dict(src=s, dst=t, d=d)
+
+    def knn_groups(self):
+        """Target node sets per action (training samples only), as DkNN would search them."""
+        g = self.gd.graph
+        if self.actions is None:
+            return [self.train_nodes]
+        groups = []
+        for a in np.unique(self.actions):
+            keep = (self.actions == a) & self.sample_keep
+            groups.append(np.unique(g.sample_nodes_[keep]))
+        return groups
+
+    def _true_knn(self, src, rows, k):
+        out = []
+        for nodes in self.knn_groups():
+            d = rows[:, nodes]
+            order = np.argsort(d, axis=1, kind="stable")[:, :k]
+            finite = np.isfinite(np.take_along_axis(d, order, 1))
+            out.append((nodes, order, finite))
+        return out
