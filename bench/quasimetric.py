@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 import tsdl_torch as T
+from tsdl_torch._io import write_json
 from tsdl_torch.config import TrainConfig, make_config
 from tsdl_torch.quasimetric import QuasimetricDistance
 
@@ -147,7 +148,7 @@ def main():
                                     a.seeds, a.test_episodes),
             "cartpole": dknn_compare("tsdl/CartPole-v0", 200, 0.25, kw, train_kw, a.dknn_minutes,
                                      a.seeds, a.test_episodes)}
-    Path(a.out).write_text(json.dumps(results, indent=1, default=float))
+    write_json(a.out, results)
     print(f"written {a.out}")
 
 

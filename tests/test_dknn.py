@@ -151,3 +151,22 @@ def test_unfitted_and_wrong_dimension():
     m.fit()
     with pytest.raises(ValueError, match="obs must have 1 features"):
         m.q_values([0.0, 1.0])
+
+
+def test_normalized_aggregation_is_invariant_to_a_reward_offset(rng):
+    batch = make_batch([[0.0], [1.0], [2.0], [3.0]], [0, 1, 0, 1], [[1.0], [2.0], [3.0], [0.0]],
+                       rewards=[-1.0, -2.0, -0.5, -3.0])
+    shifted = make_batch(batch.observations, batch.actions, batch.next_observations,
+                         rewards=batch.rewards + 5.0)
+    kw = dict(k=2, gamma=0.9, tol=1e-12, aggregation="normalized")
+    a = T.DkNN(T.L2Distance(), batch, **kw).fit()
+    b = T.DkNN(T.L2Distance(), shifted, **kw).fit()
+    np.testing.assert_allclose(b.q_, a.q_ + 5.0 / (1 - 0.9))  # no terminal states here
+    m = T.DkNN(T.L2Distance(), batch, k=2, gamma=0.9, tol=1e-12).fit()  # eq. 3.1: not invariant
+    m2 = T.DkNN(T.L2Distance(), shifted, k=2, gamma=0.9, tol=1e-12).fit()
+    assert np.abs(m2.q_ - m.q_ - 5.0 / (1 - 0.9)).max() > 0.1
+    q1 = rng.normal(size=a.q_.shape)
+    q2 = rng.normal(size=a.q_.shape)
+    assert np.abs(a.bellman(q1) - a.bellman(q2)).max() <= 0.9 * np.abs(q1 - q2).max() + 1e-12
+    with pytest.raises(ValueError, match="aggregation must be one of"):
+        T.DkNN(T.L2Distance(), batch, aggregation="max")

@@ -287,3 +287,303 @@ def test_shipped_experiment_configs_and_thesis_epsilons():
     for path in sorted((root / "experiments").glob("*.yaml")):
         cfg = check(load_config(ExperimentConfig, path))
         assert plan(cfg, cfg.domain)
+
+
+# -- profiles, variants, the cost estimate -----------------------------------------------------
+def test_profile_overrides_restrict_costly_series_and_config_keys_win(tmp_path):
+    from collections import Counter
+    full = config(tmp_path, "profile=full")
+    neural = [e.cell for e in plan(full, "acrobot") if e.label == "tsdl_neural"]
+    assert {c.n_episodes for c in neural} == {50, 100} and {c.seed for c in neural} == {0, 1, 2}
+    assert {(c.params["epsilon"], c.params["fit_seconds"]) for c in neural} == {(0.13, 120.0)}
+    cartpole = Counter(e.label for e in plan(full, "cartpole"))
+    assert cartpole["tsdl_neural"] == 9 and cartpole["tsdl"] == 9 * 10 * 3  # tsdl still swept
+    for domain, variants in [("cartpole", set()), ("catcher", set()),
+                             ("acrobot", {"tsdl_normalized", "l2_normalized"}),
+                             ("pendulum", {"tsdl_normalized", "l2_normalized", "tsdl_offset"}),
+                             ("lunarlander", {"tsdl_normalized", "l2_normalized"})]:
+        for profile in ("quick", "full"):
+            labels = {e.label for e in plan(config(tmp_path, f"profile={profile}"), domain)}
+            assert labels & {"tsdl_normalized", "l2_normalized", "tsdl_offset"} == variants
+            assert ("tsdl_neural" in labels) == (domain == "cartpole" or
+                                                 (domain, profile) == ("acrobot", "full"))
+    quick = [e.cell for e in plan(config(tmp_path, "profile=quick"), "cartpole")
+             if e.label == "tsdl_neural"]
+    assert len(quick) == 6 and {c.params["fit_seconds"] for c in quick} == {60.0}
+    # A config key beats the profile's override, for every series.
+    cfg = config(tmp_path, "profile=full", "sizes=[7]", "n_seeds=1", "epsilon_factors=[1.0, 2.0]",
+                 "method_params={tsdl_neural: {fit_seconds: 5.0}}")
+    neural = [e.cell for e in plan(cfg, "acrobot") if e.label == "tsdl_neural"]
+    assert {(c.n_episodes, c.seed, c.params["fit_seconds"]) for c in neural} == {(7, 0, 5.0)}
+    assert {c.params["epsilon"] for c in neural} == {0.13, 0.26}
+    cfg.domain = "all"  # a series that some domains do not run may still get parameters
+    offset = next(e.cell for e in plan(cfg, "pendulum") if e.label == "tsdl_offset")
+    assert offset.params["reward_offset"] == pytest.approx(16.2736044)
+
+    from tsdl_torch.experiments import Override, Profile
+    with pytest.raises(ValueError, match=r"overrides for cartpole name series \['ppo'\]"):
+        Profile("x", {}, 1, {}, (1.0,), (5,), dict(cartpole=("tsdl",)),
+                overrides=dict(cartpole=dict(ppo=Override(n_seeds=1))))
+    with pytest.raises(ValueError, match="Override sizes"):
+        Override(sizes=(0,))
+
+
+def test_quick_profile_estimate_stays_under_20_minutes(tmp_path):
+    from tsdl_torch.experiments.cost import CELL_COST, OVERHEAD_S, estimate
+    cfg = config(tmp_path, "profile=quick")
+    entries = [e for d in ("cartpole", "catcher", "acrobot", "pendulum", "lunarlander")
+               for e in plan(cfg, d)]
+    est = estimate(entries, n_cores=2)
+    assert not est["unknown"] and est["minutes"] < 20  # the issue's budget on 2 cores
+    l2 = est["series"]["cartpole/l2"]
+    a, b = CELL_COST["cartpole"]["l2"]
+    assert l2["cpu_seconds"] == pytest.approx(2 * (a * 375 + 5 * (b * 10 + OVERHEAD_S)))
+    neural = est["series"]["cartpole/tsdl_neural"]
+    assert neural["cells"] == 6 and neural["cpu_seconds"] > 6 * 60
+
+
+def test_cli_estimate_runs_nothing(tmp_path, capsys):
+    from train import experiments as cli
+    assert cli.main(["--domain", "all", "--quick", "--estimate", f"results_root={tmp_path}",
+                     "n_workers=2"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["cells"] > 300 and 0 < out["minutes"] < 20 and not list(tmp_path.iterdir())
+    assert cli.main(["--report", "--estimate"]) == 2
+    assert "do not combine" in capsys.readouterr().err
+
+
+def test_variant_series_run_and_record_their_parameters(tmp_path):
+    import csv
+    cfg = config(tmp_path, "domain=pendulum", "backend=serial", "tensorboard=false",
+                 "methods=[tsdl, tsdl_normalized, l2_normalized, tsdl_offset]", "sizes=[2]",
+                 "n_seeds=1", "test_episodes=1")
+    summary = run_sweep(cfg)
+    assert summary["ran"] == 4 and not summary["failed"]
+    root = tmp_path / "results" / "pendulum"
+    rows = {r["label"]: r for r in csv.DictReader(open(root / "runs.csv"))}
+    assert rows["tsdl_normalized"]["param_aggregation"] == "normalized"
+    assert rows["tsdl"]["param_aggregation"] == "mean" and rows["tsdl"]["profile"] == "tiny"
+    assert float(rows["tsdl_offset"]["param_reward_offset"]) == pytest.approx(16.2736044)
+    assert rows["tsdl_offset"]["terminated_transitions"] == "0"  # where an offset is harmless
+    assert (root / "variants.png").read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(ValueError, match=r"parameter 'aggregation' of method 'tsdl' must be one"):
+        get_method("tsdl").resolve(dict(aggregation="median"), "pendulum")
+
+
+def test_reward_offset_shifts_only_the_rewards():
+    from tsdl_torch import Transitions
+    from tsdl_torch.experiments.methods import _offset_rewards
+    tr = Transitions(np.zeros((3, 2)), [0, 1, 0], [-1.0, -2.0, 0.0], np.ones((3, 2)),
+                     [False, False, True], [False, False, False], n_actions=3,
+                     episodes=[0, 0, 0])
+    assert _offset_rewards(tr, 0.0) is tr
+    out = _offset_rewards(tr, 2.0)
+    assert np.array_equal(out.rewards, [1.0, 0.0, 2.0]) and out.n_actions == 3
+    assert np.array_equal(out.terminated, tr.terminated) and np.array_equal(out.episodes,
+                                                                             tr.episodes)
+
+
+# -- the report ---------------------------------------------------------------------------------
+def _runs(domain, series, maxima=None, profile="quick"):
+    """Rows of a synthetic runs.csv: series = {label: {n: (mean, std)}}, two seeds per size
+    (mean - std and mean + std, so the std over seeds is std), plus an unchosen decoy row."""
+    rows = []
+    for label, by_n in series.items():
+        for n, (mean, std) in by_n.items():
+            top = (maxima or {}).get(label, {}).get(n, mean)
+            for seed, sign in ((0, -1), (1, 1)):
+                rows.append(dict(label=label, method=label.split("_")[0], n_episodes=n, seed=seed,
+                                 mean_return=mean + sign * std, std_return=1.0,
+                                 max_return=top + sign * std, min_return=mean - 50,
+                                 chosen=True, setting="k=5", test_episodes=10,
+                                 cell_id=f"{label}-{n}-{seed}", profile=profile))
+        rows.append(dict(rows[-1], chosen=False, setting="k=3", mean_return=1e6, max_return=1e6))
+    return rows
+
+
+def _curve(values, std=1.0, sizes=None):
+    return {n: (v, std) for n, v in zip(sizes, values)}
+
+
+_CP = (5, 20, 50, 100, 150, 200)
+_CA = (5, 20, 50, 75, 100, 150, 200)
+_SH = (5, 20, 50, 100)
+_LL = (5, 20, 30, 50, 100)
+
+
+def synthetic_results():
+    """Per domain, series that make every claim of chapter 6 hold (verdict yes)."""
+    lunar_other = _curve([-290, -140, -120, -90, -80], 5, _LL)
+    return dict(
+        cartpole=_runs("cartpole", dict(
+            tsdl=_curve([30, 100, 150, 185, 192, 198], 5, _CP),
+            l2=_curve([27, 97, 147, 182, 189, 195], 5, _CP),
+            ppo=_curve([20, 40, 100, 150, 180, 190], 5, _CP),
+            trpo=_curve([20, 30, 40, 50, 60, 70], 5, _CP),
+            ppo_zoo=_curve([20, 40, 120, 190, 199, 200], 5, _CP))),
+        catcher=_runs("catcher", dict(
+            tsdl=_curve([-0.5, 0.0, 0.5, 0.78, 0.8, 0.8, 0.8], 0.05, _CA),
+            ppo=_curve([-0.6, -0.5, -0.3, 0.0, 0.2, 0.6, 0.79], 0.05, _CA),
+            l2=_curve([-0.5, -0.45, -0.4, -0.4, -0.35, -0.3, -0.3], 0.05, _CA),
+            trpo=_curve([-0.6, -0.6, -0.55, -0.55, -0.5, -0.5, -0.5], 0.05, _CA))),
+        acrobot=_runs("acrobot", dict(
+            tsdl=_curve([-500, -400, -250, -100], 10, _SH),
+            l2=_curve([-450, -300, -200, -150], 10, _SH),
+            tsdl_normalized=_curve([-480, -300, -150, -90], 10, _SH))),
+        pendulum=_runs("pendulum", dict(
+            tsdl=_curve([-1000, -400, -210, -200], 10, _SH),
+            l2=_curve([-1200, -600, -400, -350], 10, _SH))),
+        lunarlander=_runs("lunarlander", dict(
+            tsdl=_curve([-300, -150, -100, -50, -20], 5, _LL),
+            tsdl_undirected=lunar_other, tsdl_binary=lunar_other,
+            tsdl_binary_undirected=lunar_other, l2=lunar_other,
+            ppo=_curve([-200] * 5, 5, _LL), trpo=_curve([-210] * 5, 5, _LL)),
+            maxima=dict(tsdl={100: 50}, l2={100: -10}, ppo={100: -20}, trpo={100: -30})),
+    )
+
+
+_TABLE61 = [dict(variant="unsparsified", training_sets=3, n_episodes=100, learn_seconds_mean=1.4,
+                 learn_seconds_std=0.1, run_seconds_per_episode_mean=0.1,
+                 run_seconds_per_episode_std=0.03, states=50000, graph_nodes_before=50000,
+                 return_mean=-100.0, return_std=30.0, test_episodes=300),
+            dict(variant="sparsified", training_sets=3, n_episodes=100, learn_seconds_mean=69.0,
+                 learn_seconds_std=2.0, run_seconds_per_episode_mean=0.05,
+                 run_seconds_per_episode_std=0.02, states=14000, graph_nodes_before=50000,
+                 return_mean=-105.0, return_std=35.0, test_episodes=300)]
+
+
+def write_results(root, results, table61=_TABLE61):
+    import csv
+    from tsdl_torch.experiments.sweep import write_csv
+    for domain, rows in results.items():
+        write_csv(root / domain / "runs.csv", rows)
+    if table61:
+        with open(root / "acrobot" / "table61.csv", "w", newline="") as fh:
+            w = csv.DictWriter(fh, fieldnames=list(table61[0]))
+            w.writeheader()
+            w.writerows(table61)
+
+
+def test_report_on_synthetic_results_writes_every_section(tmp_path, capsys):
+    from train import experiments as cli
+    from tsdl_torch.experiments.report import CLAIM_IDS
+    results = tmp_path / "results"
+    write_results(results, synthetic_results())
+    (results / "cartpole" / "learning_curve.png").write_bytes(b"\x89PNG")
+    notes = tmp_path / "notes.yaml"
+    notes.write_text("acrobot_l2_ahead: tried k 3, 5, 10 | and the variants\n"
+                     "pendulum_plateau_200: TODO\n")
+    out = tmp_path / "docs" / "results.md"
+    assert cli.main(["--report", f"results_root={results}", f"output={out}",
+                     f"notes={notes}"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["verdicts"] == {cid: "yes" for cid in CLAIM_IDS}
+    md = out.read_text()
+    assert "**Profile: quick**" in md and "13 yes, 0 partly, 0 no, 0 n/a" in md
+    assert "](../results/cartpole/learning_curve.png)" in md  # relative to docs/
+    assert "variants.png" not in md  # only figures that exist are linked
+    assert "tried k 3, 5, 10 \\| and the variants" in md  # the note, its pipe escaped
+    assert "| 198.0 ± 5.0 |" in md and "| 0.80 ± 0.05 |" in md  # the compact tables
+    assert "TSDL-DkNN, normalized" in md and "1000000" not in md  # chosen rows only
+    assert "4074.53" in md and "Max test return" in md
+    line = next(x for x in md.splitlines() if "`cartpole_near_200`" in x)
+    assert "n = 150" in line and "192.0 ± 5.0" in line and "**yes**" in line
+    assert not list(out.parent.glob(".*tmp*"))  # written atomically, no temporary left
+
+
+def _judge(claim_id, results=None, table61=None, **series):
+    """Verdict of one claim on the synthetic results of its domain with ``series`` replaced."""
+    from tsdl_torch.experiments.report import CLAIMS, Curves, judge
+    claim = next(c for c in CLAIMS if c.id == claim_id)
+    rows = (results or synthetic_results())[claim.domain]
+    rows = [r for r in rows if r["label"] not in series]
+    for label, values in series.items():
+        if values is not None:
+            rows += _runs(claim.domain, {label: values})
+    return judge(claim, Curves(rows), table61)
+
+
+@pytest.mark.parametrize("claim_id,series,verdict", [
+    ("cartpole_near_200", dict(tsdl=_curve([30, 100, 150, 185, 175, 198], 5, _CP)), "partly"),
+    ("cartpole_near_200", dict(tsdl=_curve([30, 100, 150, 185, 150, 198], 5, _CP)), "no"),
+    ("cartpole_close_to_l2", dict(l2=_curve([27, 97, 137, 172, 179, 195], 5, _CP)), "partly"),
+    ("cartpole_close_to_l2", dict(l2=_curve([7, 77, 127, 162, 169, 195], 5, _CP)), "no"),
+    ("cartpole_pg_need_more", dict(trpo=_curve([20, 190, 195, 198, 198, 198], 5, _CP)), "partly"),
+    ("cartpole_pg_need_more", dict(trpo=_curve([199] * 6, 5, _CP),
+                                   ppo=_curve([199] * 6, 5, _CP)), "no"),
+    ("cartpole_pg_need_more", dict(trpo=None), "n/a"),
+    ("catcher_plateau_75", dict(tsdl=_curve([-0.5, 0, 0.2, 0.3, 0.4, 0.8, 0.8], 0.05, _CA)),
+     "partly"),
+    ("catcher_plateau_75", dict(tsdl=_curve([0.5, 0.4, 0.3, 0.3, 0.3, 0.2, 0.1], 0.05, _CA)),
+     "no"),
+    ("catcher_ppo_200", dict(ppo=_curve([-0.6] * 7, 0.05, _CA)), "partly"),
+    ("catcher_ppo_200", dict(ppo=_curve([0.9] * 7, 0.05, _CA)), "no"),
+    ("catcher_l2_trpo_flat", dict(l2=_curve([-0.5, 0, 0.2, 0.3, 0.4, 0.6, 0.7], 0.05, _CA)),
+     "partly"),
+    ("acrobot_l2_ahead", dict(l2=_curve([-450, -450, -300, -150], 10, _SH)), "partly"),
+    ("acrobot_l2_ahead", dict(l2=_curve([-550, -450, -300, -150], 10, _SH)), "no"),
+    ("acrobot_tsdl_surpasses", dict(l2=_curve([-450, -300, -90, -95], 10, _SH)), "no"),
+    ("acrobot_tsdl_surpasses", dict(tsdl=_curve([-500, -400, -120, -130], 10, _SH),
+                                    l2=_curve([-450, -300, -200, -140], 10, _SH)), "yes"),
+    ("acrobot_tsdl_surpasses", dict(tsdl=_curve([-500, -100, -120, -130], 10, _SH),
+                                    l2=_curve([-450, -300, -200, -180], 10, _SH)), "yes"),
+    ("pendulum_ahead_every_size", dict(l2=_curve([-1200, -405, -400, -350], 10, _SH)), "partly"),
+    ("pendulum_ahead_every_size", dict(l2=_curve([-900, -300, -200, -350], 10, _SH)), "no"),
+    ("pendulum_plateau_200", dict(tsdl=_curve([-1000, -900, -800, -700], 10, _SH)), "no"),
+    ("pendulum_plateau_200", dict(tsdl=_curve([-1000, -400, -400, -400], 10, _SH)), "partly"),
+    ("lunarlander_directed_proportional_best",
+     dict(l2=_curve([-290, -140, -120, -90, -10], 5, _LL)), "partly"),
+    ("lunarlander_directed_proportional_best", dict(tsdl_binary=None), "n/a"),
+])
+def test_claim_rules(claim_id, series, verdict):
+    assert _judge(claim_id, **series)[0] == verdict
+
+
+def test_claim_rules_on_max_return_and_table61():
+    from tsdl_torch.experiments.report import CLAIMS, judge
+    results = synthetic_results()
+    lunar = results["lunarlander"]
+    for r in lunar:  # L2 also lands sometimes: TSDL is not the only one
+        if r["label"] == "l2" and r["n_episodes"] == 100:
+            r["max_return"] = 20.0
+    assert _judge("lunarlander_only_positive_max", results)[0] == "partly"
+    for r in lunar:
+        if r["label"] == "tsdl" and r["n_episodes"] == 100:
+            r["max_return"] = -50.0
+    verdict, sentence = _judge("lunarlander_only_positive_max", results)
+    assert verdict == "no" and "n = 100" in sentence
+    sparse = next(c for c in CLAIMS if c.id == "acrobot_sparsification")
+    assert judge(sparse, None, _TABLE61)[0] == "yes"
+    worse = [_TABLE61[0], dict(_TABLE61[1], states=40000, return_mean=-200.0)]
+    assert judge(sparse, None, worse) == ("partly", judge(sparse, None, worse)[1])
+    assert judge(sparse, None, None)[0] == "n/a"
+    assert judge(next(c for c in CLAIMS if c.domain == "catcher"), None)[0] == "n/a"
+
+
+def test_report_notes_file_and_missing_results(tmp_path):
+    import yaml
+    from tsdl_torch.experiments import ReportConfig, write_report
+    from tsdl_torch.experiments.report import CLAIM_IDS, load_notes
+    shipped = Path(__file__).parents[1] / "docs" / "results_notes.yaml"
+    assert tuple(yaml.safe_load(shipped.read_text())) == CLAIM_IDS  # one entry per claim
+    assert set(load_notes(shipped).values()) <= {""} or load_notes(shipped)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("cartpole_near_200: ok\npong_wins: yes\n")
+    with pytest.raises(ValueError, match=r"unknown claim id\(s\) \['pong_wins'\]"):
+        load_notes(bad)
+    bad.write_text("cartpole_near_200: [1, 2]\n")
+    with pytest.raises(ValueError, match="note 'cartpole_near_200'"):
+        load_notes(bad)
+    # Only two domains ran, from two profiles; no Table 6.1.
+    results = synthetic_results()
+    results = dict(cartpole=results["cartpole"],
+                   pendulum=[dict(r, profile="full") for r in results["pendulum"]])
+    write_results(tmp_path / "results", results, table61=None)
+    cfg = load_config(ReportConfig, overrides=[f"results_root={tmp_path / 'results'}",
+                                               f"output={tmp_path / 'r.md'}", "notes=null"])
+    summary = write_report(cfg)
+    assert summary["verdicts"]["catcher_plateau_75"] == "n/a"
+    assert summary["verdicts"]["acrobot_sparsification"] == "n/a"
+    assert summary["verdicts"]["pendulum_plateau_200"] == "yes"
+    md = (tmp_path / "r.md").read_text()
+    assert "mixed (cartpole: quick; pendulum: full)" in md and "| Catcher | not run |" in md

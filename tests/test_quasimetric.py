@@ -113,7 +113,7 @@ def test_bad_checkpoints_and_dimensions(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         T.load(tmp_path / "missing.pt")
     (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(ValueError, match="junk.pt.*truncated, corrupted"):
+    with pytest.raises(ValueError, match=r"junk.pt.*(truncated|corrupted)"):
         T.load(tmp_path / "junk.pt")
     torch.save({"weights": torch.zeros(3)}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="other.pt.*not a tsdl_torch checkpoint"):
@@ -179,3 +179,16 @@ def test_training_script_end_to_end(tmp_path):
     assert "distance_field" in acc.Tags()["images"]
     model = T.load(run / "model.pt")
     assert model.config["latent_dim"] == 32
+
+
+def test_resume_refuses_a_changed_training_config(tmp_path):
+    batch = one_way_chain()
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    kw = dict(steps=4, warmup=1, local_pairs=8, candidate_pairs=8, global_sources=2,
+              global_dests=8, source_pool=4, eval_every=4, eval_sources=4, eval_dests=8,
+              holdout=0.0, progress=False, run_dir=tmp_path)
+    QuasimetricDistance(1, latent_dim=16, hidden=16).fit(gd, batch, **kw)
+    assert (tmp_path / "checkpoint.pt").exists()
+    with pytest.raises(ValueError, match=r"cannot resume .* differs in \['lr'\]"):
+        QuasimetricDistance(1, latent_dim=16, hidden=16).fit(gd, batch, resume=True, lr=0.5,
+                                                             **kw)

@@ -45,6 +45,8 @@ def check_states(X, name, dim=None):
         raise ValueError(f"{name} must be an array of shape (n, d); got {type(X).__name__}") from exc
     if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
         raise ValueError(f"{name} must be numeric; got dtype {arr.dtype}")
+    if arr.dtype.kind in "cmM":  # complex parts would be dropped, times are not states
+        raise ValueError(f"{name} must be real numbers; got dtype {arr.dtype}")
     if arr.ndim != 2:
         raise ValueError(f"{name} must have shape (n, d); got shape {arr.shape}")
     if arr.shape[1] == 0:

@@ -8,7 +8,9 @@ out of range with a ``ValueError`` naming the key, the allowed values and the va
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -69,9 +71,10 @@ class TrainConfig:
     lr: float = _f(2e-3, "peak learning rate (AdamW)", low=0, low_open=True)
     weight_decay: float = _f(0.0, "AdamW weight decay", low=0)
     warmup: int = _f(200, "linear warm-up steps, then cosine decay to lr / 20", low=0)
-    loss: str = _f("discounted", "discounted: MSE of gamma^d (unreachable: target 0); mse: MSE "
-                   "of d on finite pairs; log: MSE of log(1+d) on finite pairs (both with a hinge "
-                   "pushing unreachable pairs above the largest finite distance)", choices=LOSSES)
+    loss: str = _f("log", "log (default): MSE of log(1+d) on finite pairs; mse: MSE of d on "
+                   "finite pairs (both with a hinge pushing unreachable pairs above the largest "
+                   "finite distance); discounted: MSE of gamma^d, unreachable pairs have target 0",
+                   choices=LOSSES)
     loss_gamma: float = _f(0.99, "base of the discounted loss", low=0, low_open=True,
                            high_open=1.0)
     local_pairs: int = _f(2048, "local pairs per step (bounded-search neighbourhoods)", low=0)
@@ -90,6 +93,8 @@ class TrainConfig:
     refresh_count: int = _f(32, "pool sources replaced at each refresh", low=1)
     holdout: float = _f(0.1, "fraction of episodes held out for the trajectory split", low=0,
                         high_open=1.0)
+    evaluate: bool = _f(True, "compute the held-out metrics (False: train only, e.g. inside "
+                        "an experiment cell)")
     eval_every: int = _f(500, "steps between evaluations", low=1)
     eval_sources: int = _f(200, "sources of each evaluation split", low=1)
     eval_dests: int = _f(256, "random destinations per evaluation source", low=1)
@@ -165,6 +170,10 @@ def check_value(cls, key, value):
         raise ValueError(f"config key {key!r} must be a {tp.__name__}; got None")
     if tp is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
+    if tp is float and isinstance(value, str):
+        # YAML 1.1 (PyYAML) reads 1e-6 and 2E3, without a dot, as strings: take them as numbers
+        with contextlib.suppress(ValueError):
+            value = float(value.strip())
     if tp is list and isinstance(value, (str, tuple)):
         value = [value] if isinstance(value, str) else list(value)
     if not isinstance(value, tp) or (tp is int and isinstance(value, bool)):
@@ -180,6 +189,8 @@ def check_value(cls, key, value):
                                  f"one of {list(choices)}; got {value!r}")
     if tp is list and not value:
         raise ValueError(f"config key {key!r} must not be empty")
+    if tp is float and not math.isfinite(value):  # nan passes every comparison below
+        raise ValueError(f"config key {key!r} must be a finite number; got {value!r}")
     if tp in (int, float):
         lo, hi = meta.get("low"), meta.get("high")
         if lo is not None and (value < lo or (meta.get("low_open") and value == lo)):

@@ -34,11 +34,11 @@ class Transitions:
 
     def __init__(self, observations, actions, rewards, next_observations, terminated, truncated,
                  *, n_actions=None, episodes=None):
-        obs = check_states(observations, "observations")
+        obs = _states(observations, "observations")
         n, d = obs.shape
         if n == 0:
             raise ValueError("observations must hold at least one transition; got an empty batch")
-        nxt = check_states(next_observations, "next_observations", dim=d)
+        nxt = _states(next_observations, "next_observations", dim=d)
         if len(nxt) != n:
             raise ValueError(f"next_observations must have the same length as observations ({n}); "
                              f"got {len(nxt)}")
@@ -109,12 +109,32 @@ class Transitions:
         return cls(**arrays, n_actions=n_actions, episodes=episodes)
 
 
+# numpy counts complex numbers and time deltas as numbers and would cast them to float64 with a
+# warning at most (dropping the imaginary part, reading seconds as values): refuse them instead.
+_NOT_REAL = "cmM"
+
+
+def _check_real(arr, name):
+    if arr.dtype.kind in _NOT_REAL:
+        raise ValueError(f"{name} must be real numbers; got dtype {arr.dtype}")
+
+
+def _states(X, name, dim=None):
+    try:
+        arr = np.asarray(X)
+    except Exception:  # ragged lists and the like: check_states words the error
+        return check_states(X, name, dim=dim)
+    _check_real(arr, name)
+    return check_states(arr, name, dim=dim)
+
+
 def _vector(x, name, n):
     arr = np.asarray(x)
     if arr.ndim != 1 or len(arr) != n:
         raise ValueError(f"{name} must have shape ({n},) like observations; got shape {arr.shape}")
     if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
         raise ValueError(f"{name} must be numeric; got dtype {arr.dtype}")
+    _check_real(arr, name)
     return arr
 
 
@@ -135,6 +155,14 @@ def _int_vector(x, name, n):
         if bad.any():
             i = int(np.argmax(bad))
             raise ValueError(f"{name} must be integers; entry {i} is {arr[i].item()!r}")
+        big = np.abs(f) >= 2.0 ** 63
+    elif np.issubdtype(arr.dtype, np.unsignedinteger):
+        big = arr > np.iinfo(np.int64).max
+    else:
+        big = np.zeros(len(arr), bool)
+    if big.any():  # would wrap around in int64
+        i = int(np.argmax(big))
+        raise ValueError(f"{name} must be integers below 2**63; entry {i} is {arr[i].item()!r}")
     return arr.astype(np.int64)
 
 

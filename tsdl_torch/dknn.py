@@ -6,9 +6,12 @@ import warnings
 
 import numpy as np
 
-from ._checks import check_scalar, check_states
+from ._checks import check_choice, check_scalar, check_states
 from .data import Transitions
 from .distances import Distance
+
+
+AGGREGATIONS = ("mean", "normalized")
 
 
 class DkNN:
@@ -46,16 +49,23 @@ class DkNN:
     max_iter : int >= 1
     q_init : float
         Starting value of every Q entry (the fixed point does not depend on it).
+    aggregation : {"mean", "normalized"}
+        "mean" is eq. 3.1: the discounted values are averaged, so gamma^d also shrinks a
+        neighbour's value towards zero, which favours distant neighbours wherever values are
+        negative. "normalized" (a variant, not the thesis's method) divides by the sum of the
+        weights gamma^{d_j} instead of by k: a weighted average that is invariant to a constant
+        reward offset and still a gamma-contraction.
 
     Attributes (after ``fit``)
     --------------------------
     states_ : (U, d) the observed states Q is tabulated on; ``q_`` : (U, n_actions)
     neighbors_, neighbor_dist_ : (U, n_actions, k) sample indices (-1 missing) and distances
     residuals_ : list of the max-norm change at each sweep; ``n_iter_``, ``converged_``
+    timings_ : seconds spent on the neighbour tables and on value iteration
     """
 
     def __init__(self, distance, transitions, k=5, gamma=0.99, tol=1e-6, max_iter=10_000,
-                 q_init=0.0):
+                 q_init=0.0, aggregation="mean"):
         if not isinstance(distance, Distance):
             raise ValueError(f"distance must be a tsdl_torch Distance (pairwise/index); got "
                              f"{type(distance).__name__}")
@@ -68,11 +78,12 @@ class DkNN:
         self.tol = check_scalar(tol, "tol", numbers.Real, low=0, low_inclusive=False)
         self.max_iter = check_scalar(max_iter, "max_iter", numbers.Integral, low=1)
         self.q_init = check_scalar(q_init, "q_init", numbers.Real)
+        self.aggregation = check_choice(aggregation, "aggregation", AGGREGATIONS)
         self.n_actions = transitions.n_actions
 
     def __repr__(self):
         return (f"DkNN({self.distance!r}, k={self.k}, gamma={self.gamma}, tol={self.tol}, "
-                f"max_iter={self.max_iter})")
+                f"max_iter={self.max_iter}, aggregation={self.aggregation!r})")
 
     # -- building the neighbour tables ------------------------------------------------------
     def _build_tables(self):
@@ -102,6 +113,7 @@ class DkNN:
             self.indexes_.append((index, samples))
         self._weights = self._discount(self.neighbor_dist_)
         self._counts = (self.neighbors_ >= 0).sum(axis=2)
+        self._norm = self._normalizer(self._weights, self._counts)
 
         partial = int(((self._counts > 0) & (self._counts < k)).sum())
         empty = int((self._counts == 0).sum())
@@ -113,6 +125,14 @@ class DkNN:
                 f"(Q averages over the reachable ones); {empty} reach none (Q undefined); "
                 f"{fallback} dead-end state queries were answered through the landmark extension",
                 RuntimeWarning, stacklevel=3)
+
+    def _normalizer(self, w, counts):
+        """What the weighted sum is divided by: the number of neighbours, or their total weight
+        (0 where no neighbour is defined, so the entry stays undefined)."""
+        if self.aggregation == "mean":
+            return counts
+        total = w.sum(axis=-1)
+        return np.where(counts > 0, np.maximum(total, np.finfo(float).tiny), 0.0)
 
     def _discount(self, d):
         with np.errstate(over="ignore", under="ignore"):
@@ -129,13 +149,17 @@ class DkNN:
         """Apply the approximate Bellman operator (eq. 3.2) to a table ``q`` of shape (U, A)."""
         t = self._targets(q)
         with np.errstate(invalid="ignore", divide="ignore"):
-            return (self._weights * t[self.neighbors_]).sum(axis=2) / self._counts
+            return (self._weights * t[self.neighbors_]).sum(axis=2) / self._norm
 
     def fit(self, progress=False):
         """Build the neighbour tables and run value iteration to the fixed point."""
+        import time
+
         from tqdm.auto import tqdm
 
+        t0 = time.perf_counter()
         self._build_tables()
+        t1 = time.perf_counter()
         q = np.where(self._counts > 0, float(self.q_init), np.nan)
         self.residuals_ = []
         self.converged_ = False
@@ -155,6 +179,7 @@ class DkNN:
         self.q_ = q
         self.n_iter_ = len(self.residuals_)
         self.targets_ = self._targets(q)
+        self.timings_ = dict(tables=t1 - t0, value_iteration=time.perf_counter() - t1)
         if not self.converged_:
             warnings.warn(f"DkNN value iteration stopped at max_iter={self.max_iter} with residual "
                           f"{self.residuals_[-1]:.3g} >= tol={self.tol}", RuntimeWarning, stacklevel=2)
@@ -182,7 +207,7 @@ class DkNN:
             cnt = (i >= 0).sum(axis=1)
             t = self.targets_[samples[np.maximum(i, 0)]]
             with np.errstate(invalid="ignore", divide="ignore"):
-                out[:, a] = (w * t).sum(axis=1) / cnt
+                out[:, a] = (w * t).sum(axis=1) / self._normalizer(w, cnt)
         return out[0] if single else out
 
     def act(self, obs):

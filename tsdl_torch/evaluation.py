@@ -16,8 +16,8 @@ def evaluate(policy, env_id, n_episodes, seed, *, progress=False):
     reset with ``seed`` once, so the test episodes are the same for every policy given one seed.
 
     Returns a dict: ``mean``, ``std``, ``max``, ``min`` of the returns, ``returns`` (list),
-    ``steps`` (list of episode lengths), ``seconds_per_episode`` and ``seconds_per_step``
-    (wall time including the environment).
+    ``steps`` (list of episode lengths), ``episode_seconds`` (list), ``seconds_per_episode`` and
+    ``seconds_per_step`` (wall time including the environment).
     """
     import gymnasium as gym
     from tqdm.auto import tqdm
@@ -45,5 +45,6 @@ def evaluate(policy, env_id, n_episodes, seed, *, progress=False):
     env.close()
     r = np.asarray(returns)
     return dict(mean=float(r.mean()), std=float(r.std()), max=float(r.max()), min=float(r.min()),
-                returns=returns, steps=steps, seconds_per_episode=float(np.mean(times)),
+                returns=returns, steps=steps, episode_seconds=times,
+                seconds_per_episode=float(np.mean(times)),
                 seconds_per_step=float(np.sum(times) / np.sum(steps)))

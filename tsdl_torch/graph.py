@@ -5,6 +5,7 @@ import numbers
 
 import numpy as np
 import scipy.sparse as sp
+from numba import njit
 from scipy.spatial import cKDTree
 
 from ._checks import check_choice, check_scalar, check_states
@@ -109,7 +110,7 @@ class TSDLGraph:
         t_u, t_v = src[moving], dst[moving]
         # Proportional weights divide by the longest transition leaving each state.
         longest = np.zeros(n_nodes)
-        np.maximum.at(longest, t_u, np.linalg.norm(z[t_u] - z[t_v], axis=1))
+        np.maximum.at(longest, t_u, _norms(z[t_u] - z[t_v]))
 
         pairs = cKDTree(z).query_pairs(epsilon, output_type="ndarray")
         e_u = np.concatenate([pairs[:, 0], pairs[:, 1]])
@@ -117,7 +118,7 @@ class TSDLGraph:
         keep = longest[e_u] > 0  # only states that start a (moving) transition
         e_u, e_v = e_u[keep], e_v[keep]
         if weighting == "proportional":
-            e_w = np.linalg.norm(z[e_u] - z[e_v], axis=1) / longest[e_u]
+            e_w = _norms(z[e_u] - z[e_v]) / longest[e_u]
         else:
             e_w = np.ones(len(e_u))
 
@@ -146,6 +147,22 @@ class TSDLGraph:
         q = _row_keys(X)
         pos = np.minimum(np.searchsorted(keys, q), len(keys) - 1)
         return np.where(keys[pos] == q, nodes[pos], -1)
+
+
+def _norms(v):
+    """L2 norms of the rows of ``v``. The plain formula squares the entries, so a real but tiny
+    transition (entries below ~1e-154) would measure 0 and lose its epsilon-edges, and a huge one
+    inf; such rows are rescaled first. Every other row is the plain ``np.linalg.norm``, bit for
+    bit."""
+    with np.errstate(over="ignore"):
+        n = np.linalg.norm(v, axis=1)
+    bad = ((n < 1e-150) | ~np.isfinite(n)) & np.any(v != 0, axis=1)
+    if bad.any():
+        m = np.abs(v[bad]).max(axis=1)
+        with np.errstate(invalid="ignore", over="ignore"):
+            r = m * np.linalg.norm(v[bad] / m[:, None], axis=1)
+        n[bad] = np.where(np.isfinite(m), r, np.inf)
+    return n
 
 
 def _feature_scale(states):
@@ -214,12 +231,30 @@ def sparsify(graph, eta, seed=0):
 
 
 def _farthest_points(z, eta, rng):
-    first = int(rng.integers(len(z)))
+    return _farthest_points_kernel(np.ascontiguousarray(z, dtype=np.float64), float(eta),
+                                   int(rng.integers(len(z))))
+
+
+@njit(cache=True)
+def _farthest_points_kernel(z, eta, first):
+    """RepresentativeStates of Algorithm 2: greedy farthest points until all are within eta."""
+    n, d = z.shape
+    gap = np.empty(n)
     reps = [first]
-    gap = np.linalg.norm(z - z[first], axis=1)
+    cur = first
     while True:
-        far = int(np.argmax(gap))
-        if gap[far] <= eta:
-            return np.asarray(reps, dtype=np.int64)
+        far, best = 0, -1.0
+        for i in range(n):
+            acc = 0.0
+            for j in range(d):
+                diff = z[i, j] - z[cur, j]
+                acc += diff * diff
+            g = np.sqrt(acc)
+            if len(reps) == 1 or g < gap[i]:
+                gap[i] = g
+            if gap[i] > best:
+                best, far = gap[i], i
+        if best <= eta:
+            return np.array(reps, dtype=np.int64)
         reps.append(far)
-        np.minimum(gap, np.linalg.norm(z - z[far], axis=1), out=gap)
+        cur = far

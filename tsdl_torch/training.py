@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import DkNNConfig, QuasimetricJobConfig, TrainConfig, subconfig
+from .config import DkNNConfig, QuasimetricJobConfig, TrainConfig, config_dict, subconfig
 from .data import Transitions, collect
 from .distances import GraphDistance, L2Distance
 from .dknn import DkNN
@@ -129,7 +129,8 @@ def run_quasimetric(cfg: QuasimetricJobConfig):
                                 pool=cfg.pool).to(cfg.device)
     t0 = time.perf_counter()
     history = model.fit(gd, tr, cfg=subconfig(TrainConfig, cfg), writer=run.writer,
-                        run_dir=run.dir, resume=cfg.resume, progress=cfg.progress).fit_history_
+                        run_dir=run.dir, resume=cfg.resume, progress=cfg.progress,
+                        job_config=config_dict(cfg)).fit_history_
     m["fit_seconds"] = time.perf_counter() - t0
     m["history"] = history
     best = QuasimetricDistance.load(run.dir / "model.pt", device=cfg.device)

@@ -40,11 +40,12 @@ class ExperimentConfig(RunnerConfig):
 
     domain: str = _f("cartpole", "domain to sweep, or 'all'", choices=tuple(DOMAINS) + ("all",))
     profile: str = _f("full", "sizes, seeds, test episodes and grids (tiny: the tests'; quick: "
-                      "every domain in < 20 min on 2 cores; full: all in ~2.5 h)",
-                      choices=("tiny", "quick", "full"))
+                      "every domain in ~16 min on 2 cores; full: all in ~2.7 h; --estimate "
+                      "prints the estimate)", choices=("tiny", "quick", "full"))
     methods: Optional[list] = _f(None, "series to run (tsdl, tsdl_undirected, tsdl_binary, "
-                                 "tsdl_binary_undirected, l2, ppo, trpo, ppo_zoo, trpo_zoo or any "
-                                 "registered method; default: the profile's)")
+                                 "tsdl_binary_undirected, l2, ppo, trpo, ppo_zoo, trpo_zoo, "
+                                 "tsdl_neural, tsdl_normalized, l2_normalized, tsdl_offset or "
+                                 "any registered method; default: the profile's)")
     add_methods: Optional[list] = _f(None, "series to run in addition to those of 'methods' or "
                                      "of the profile, e.g. [ppo_zoo, trpo_zoo]")
     sizes: Optional[list] = _f(None, "training episodes per cell (default: the profile's)")
@@ -78,6 +79,18 @@ class Table61Config(RunnerConfig):
     test_seed: int = _f(10_000, "seed of the test episodes", low=0)
 
 
+@dataclass
+class ReportConfig:
+    """docs/results.md from results/<domain>/runs.csv and results/acrobot/table61.csv."""
+
+    results_root: str = _f("results", "folder with <domain>/runs.csv and acrobot/table61.csv")
+    output: str = _f("docs/results.md", "markdown file to write (figures are linked relative "
+                     "to it)")
+    notes: Optional[str] = _f("docs/results_notes.yaml", "YAML mapping claim id -> note for "
+                              "the 'what was tried / likely reason' column (a missing file "
+                              "leaves the column empty)")
+
+
 def check_list(cfg, key, kind, low, low_open=False):
     """Elements of an optional list field: numbers of ``kind`` above ``low``."""
     values = getattr(cfg, key)
@@ -108,6 +121,8 @@ def check(cfg):
             if not isinstance(params, dict):
                 raise ValueError(f"config key 'method_params' must map each series to a mapping "
                                  f"of parameters; got {label!r}: {params!r}")
+    if isinstance(cfg, ReportConfig):
+        return cfg
     if cfg.backend != "ray" and cfg.ray_address is not None:
         raise ValueError(f"config key 'ray_address' needs backend='ray'; got backend="
                          f"{cfg.backend!r}")

@@ -34,9 +34,9 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from ..data import collect
+from ..data import Transitions, collect
 from ..distances import GraphDistance, L2Distance
-from ..dknn import DkNN
+from ..dknn import AGGREGATIONS, DkNN
 from ..envs import DOMAINS
 from ..evaluation import evaluate
 from ..graph import WEIGHTINGS, TSDLGraph, _feature_scale, sparsify
@@ -44,8 +44,14 @@ from ..graph import WEIGHTINGS, TSDLGraph, _feature_scale, sparsify
 #: The thesis's epsilon per domain (chapter 6; the same values as configs/<domain>.yaml).
 THESIS_EPSILON = dict(cartpole=0.25, catcher=0.19, acrobot=0.13, pendulum=0.06, lunarlander=0.05)
 
-#: Parameters of every DkNN method.
-DKNN_PARAMS = dict(k=5, gamma=0.99, standardize=False, tol=1e-6, max_iter=10_000)
+#: Parameters of every DkNN method. ``aggregation``: "mean" is eq. 3.1 (the thesis's method),
+#: "normalized" a variant (DkNN's docstring). ``reward_offset`` is added to every training reward
+#: before DkNN is fitted (0: the thesis's method). A constant offset leaves the optimal policy
+#: alone only where no episode terminates (Pendulum): where one can, it changes the value of
+#: ending an episode against going on (a positive offset rewards surviving), so it is a variant
+#: for such domains only; cells record ``terminated_transitions`` to show which case applied.
+DKNN_PARAMS = dict(k=5, gamma=0.99, standardize=False, tol=1e-6, max_iter=10_000,
+                   aggregation="mean", reward_offset=0.0)
 #: Parameters of DkNN on a TSDL graph (Algorithm 1, optionally Algorithm 2). ``epsilon=None``
 #: means the thesis's epsilon of the domain.
 GRAPH_PARAMS = dict(DKNN_PARAMS, epsilon=None, weighting="proportional", directed=True,
@@ -120,6 +126,7 @@ def register_distance(name, defaults, needs_graph=False, choices=None):
     if missing:
         raise ValueError(f"defaults of method {name!r} lack the DkNN parameters {missing}")
     choices = dict(choices or {})
+    choices.setdefault("aggregation", AGGREGATIONS)
     if needs_graph:
         choices.setdefault("weighting", WEIGHTINGS)
 
@@ -193,38 +200,12 @@ class CellLog:
         self.writer.close()
 
 
-class TimedPolicy:
-    """Wraps a policy to time each test episode's decisions (``evaluate`` reports only the mean).
-
-    An episode's time runs from its first decision to the end of its last one, so it includes the
-    environment steps between them.
-    """
-
-    def __init__(self, act):
-        self._act = act
-        self.calls = []  # (start, end) per decision
-
-    def __call__(self, obs):
-        t0 = time.perf_counter()
-        a = self._act(obs)
-        self.calls.append((t0, time.perf_counter()))
-        return a
-
-    def episode_seconds(self, steps):
-        out, i = [], 0
-        for n in steps:
-            out.append(self.calls[i + n - 1][1] - self.calls[i][0])
-            i += n
-        return out
-
-
 def run_test_episodes(act, cell, log):
     """Run the cell's test episodes with ``act`` (obs -> action) and log them."""
-    timed = TimedPolicy(act)
     t0 = time.perf_counter()
-    res = evaluate(timed, cell.env_id, cell.test_episodes, cell.test_seed)
+    res = evaluate(act, cell.env_id, cell.test_episodes, cell.test_seed)
     res["test_seconds"] = time.perf_counter() - t0
-    res["test_episode_seconds"] = timed.episode_seconds(res["steps"])
+    res["test_episode_seconds"] = res.pop("episode_seconds")
     for i, ret in enumerate(res["returns"]):
         log.scalar("test/return", ret, i)
     for key in ("mean", "std", "max", "min", "seconds_per_episode"):
@@ -233,15 +214,6 @@ def run_test_episodes(act, cell, log):
 
 
 # -- DkNN methods -----------------------------------------------------------------------------
-class _TimedDkNN(DkNN):
-    """DkNN that also times its neighbour tables (the "learn the distance" part of Table 6.1)."""
-
-    def _build_tables(self):
-        t0 = time.perf_counter()
-        super()._build_tables()
-        self.tables_seconds_ = time.perf_counter() - t0
-
-
 def run_dknn(cell, log, *, build, needs_graph):
     """Random episodes -> [TSDL graph] -> ``build(transitions, graph, params)`` -> DkNN -> test."""
     p = cell.params
@@ -263,11 +235,12 @@ def run_dknn(cell, log, *, build, needs_graph):
     dist = build(tr, graph, p)
     out["distance_seconds"] = time.perf_counter() - t
     t = time.perf_counter()
-    model = _TimedDkNN(dist, tr, k=p["k"], gamma=p["gamma"], tol=p["tol"], max_iter=p["max_iter"])
+    model = DkNN(dist, _offset_rewards(tr, p["reward_offset"]), k=p["k"], gamma=p["gamma"],
+                 tol=p["tol"], max_iter=p["max_iter"], aggregation=p["aggregation"])
     with warnings.catch_warnings():  # the counts are recorded in the row instead
         warnings.simplefilter("ignore", RuntimeWarning)
         model.fit()
-    out.update(fit_seconds=time.perf_counter() - t, tables_seconds=model.tables_seconds_,
+    out.update(fit_seconds=time.perf_counter() - t, tables_seconds=model.timings_["tables"],
                value_iterations=model.n_iter_, converged=model.converged_,
                dknn_states=len(model.states_), **model.table_stats_)
     out.setdefault("states", len(model.states_))
@@ -282,7 +255,17 @@ def run_dknn(cell, log, *, build, needs_graph):
             log.scalar(f"train/{key}", out[key])
     res = run_test_episodes(model.act, cell, log)
     log.scalar("train/env_steps", len(tr))
-    return dict(res, **out, train_env_steps=len(tr), train_episodes=tr.n_episodes)
+    return dict(res, **out, train_env_steps=len(tr), train_episodes=tr.n_episodes,
+                terminated_transitions=int(tr.terminated.sum()))
+
+
+def _offset_rewards(tr, offset):
+    """``tr`` with ``offset`` added to every reward (the same batch when it is 0); the graph and
+    the distance are built from the batch as collected, only DkNN sees the shifted rewards."""
+    if offset == 0.0:
+        return tr
+    return Transitions(tr.observations, tr.actions, tr.rewards + offset, tr.next_observations,
+                       tr.terminated, tr.truncated, n_actions=tr.n_actions, episodes=tr.episodes)
 
 
 @register_distance("tsdl", GRAPH_PARAMS, needs_graph=True)
@@ -298,3 +281,27 @@ def l2_distance(transitions, graph, params):
         return L2Distance()
     return L2Distance(scale=_feature_scale(np.concatenate([transitions.observations,
                                                            transitions.next_observations])))
+
+
+#: Parameters of the neural quasimetric fitted to the cell's exact TSDL graph.
+NEURAL_PARAMS = dict(GRAPH_PARAMS, head="iqe", latent_dim=256, hidden=256, n_layers=3,
+                     loss="log", fit_steps=1500, fit_seconds=120.0, pool=128)
+
+
+@register_distance("tsdl_neural", NEURAL_PARAMS, needs_graph=True,
+                   choices=dict(head=("iqe", "mrn", "mlp", "l2"),
+                                loss=("discounted", "mse", "log")))
+def neural_distance(transitions, graph, params):
+    """Neural TSDL distance: a QuasimetricDistance fitted to the exact graph distances (no
+    held-out evaluation inside a cell); DkNN then uses only the network, not the graph."""
+    import torch
+    from ..quasimetric import QuasimetricDistance
+
+    torch.manual_seed(0)
+    model = QuasimetricDistance(transitions.state_dim, head=params["head"],
+                                latent_dim=params["latent_dim"], hidden=params["hidden"],
+                                n_layers=params["n_layers"], pool=params["pool"])
+    model.fit(GraphDistance(graph, k_landmark=params["k_landmark"]), transitions,
+              steps=params["fit_steps"], time_limit=params["fit_seconds"], loss=params["loss"],
+              evaluate=False, progress=False, warmup=min(200, params["fit_steps"] // 5))
+    return model

@@ -8,6 +8,7 @@ standard deviation over seeds, as in figures 6.1-6.5:
   transitions for DkNN, all interaction for PPO/TRPO): the fair axis when episode lengths differ;
 * ``max_return.png``: the best test episode's return (fig 6.5c);
 * ``ablation.png``: the TSDL weighting schemes and L2 (fig 6.5a), where the sweep ran them;
+* ``variants.png``: the remedies for negative rewards beside TSDL and L2, where the sweep ran them;
 * ``mean_return.png``: fig 6.5b's name for the learning curve (Lunar Lander).
 
 Matplotlib draws with the Agg canvas (``Figure`` without pyplot): no display, no global state.
@@ -19,11 +20,15 @@ from collections import defaultdict
 import numpy as np
 
 from .._io import atomic_path
-from .profiles import ABLATION, MAIN
+from .profiles import ABLATION, MAIN, PENDULUM_REWARD_OFFSET, VARIANTS
 
-_NAMES = dict(tsdl="TSDL-DkNN", l2="L2-DkNN", ppo="PPO", trpo="TRPO", ppo_zoo="PPO (zoo)",
-              trpo_zoo="TRPO (zoo)", tsdl_undirected="proportional, undirected",
-              tsdl_binary="binary, directed", tsdl_binary_undirected="binary, undirected")
+#: Display names of the series (the report uses them too).
+NAMES = dict(tsdl="TSDL-DkNN", l2="L2-DkNN", ppo="PPO", trpo="TRPO", ppo_zoo="PPO (zoo)",
+             trpo_zoo="TRPO (zoo)", tsdl_undirected="proportional, undirected",
+             tsdl_binary="binary, directed", tsdl_binary_undirected="binary, undirected",
+             tsdl_neural="neural TSDL-DkNN", tsdl_normalized="TSDL-DkNN, normalized",
+             l2_normalized="L2-DkNN, normalized",
+             tsdl_offset=f"TSDL-DkNN, reward + {PENDULUM_REWARD_OFFSET:.2f}")
 _ABLATION_NAMES = dict(tsdl="proportional, directed (TSDL)", l2="L2")
 
 
@@ -66,28 +71,35 @@ def plot_domain(rows, folder, domain):
     """Write the figures of one domain into ``folder``; returns their paths."""
     present = {row["label"] for row in rows}
     main = [lab for lab in MAIN if lab in present] + sorted(
-        present - set(MAIN) - set(ABLATION))  # registered methods without a fixed place
+        present - set(MAIN) - set(ABLATION) - set(VARIANTS))  # methods without a fixed place
     band = "mean and std over training sets"
     out = []
     data = curves(rows, main)
     if data:
         out.append(_figure(folder / "learning_curve.png", data, f"{domain}: test return ({band})",
-                           "training episodes", "mean test return", _NAMES))
+                           "training episodes", "mean test return", NAMES))
         out.append(_figure(folder / "learning_curve_steps.png",
                            curves(rows, main, x="train_env_steps"),
                            f"{domain}: test return ({band})", "environment steps (training)",
-                           "mean test return", _NAMES, logx=True))
+                           "mean test return", NAMES, logx=True))
         out.append(_figure(folder / "max_return.png", curves(rows, main, y="max_return"),
                            f"{domain}: best test episode ({band})", "training episodes",
-                           "max test return", _NAMES))
+                           "max test return", NAMES))
         if domain == "lunarlander":
             out.append(_figure(folder / "mean_return.png", data,
                                f"{domain}: test return ({band})", "training episodes",
-                               "mean test return", _NAMES))
+                               "mean test return", NAMES))
     variants = [lab for lab in ABLATION if lab in present]
     if len(set(variants) - {"tsdl", "l2"}) > 0:
         out.append(_figure(folder / "ablation.png", curves(rows, variants),
                            f"{domain}: adjacency and weighting schemes ({band})",
                            "training episodes", "mean test return",
-                           dict(_NAMES, **_ABLATION_NAMES)))
+                           dict(NAMES, **_ABLATION_NAMES)))
+    variants = [lab for lab in VARIANTS if lab in present]
+    if variants:
+        out.append(_figure(folder / "variants.png",
+                           curves(rows, [lab for lab in ("tsdl", "l2") if lab in present]
+                                  + variants),
+                           f"{domain}: variants for negative rewards ({band})",
+                           "training episodes", "mean test return", NAMES))
     return out

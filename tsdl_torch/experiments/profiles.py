@@ -10,9 +10,15 @@ Profile sizes were chosen from cell times measured on the 2-core development mac
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
+from typing import Optional
 
 DOMAIN_ORDER = ("cartpole", "catcher", "acrobot", "pendulum", "lunarlander")
+
+#: The largest cost of a Pendulum step, pi^2 + 0.1 * 8^2 + 0.001 * 2^2 (angle, speed limit 8,
+#: torque limit 2): adding it to every reward makes all rewards non-negative (16.2736044).
+PENDULUM_REWARD_OFFSET = math.pi ** 2 + 0.1 * 8 ** 2 + 0.001 * 2 ** 2
 
 
 @dataclass(frozen=True)
@@ -34,12 +40,19 @@ SERIES = {s.label: s for s in (
     Series("trpo", "trpo", dict(preset="thesis")),
     Series("ppo_zoo", "ppo", dict(preset="zoo")),
     Series("trpo_zoo", "trpo", dict(preset="zoo")),
+    Series("tsdl_neural", "tsdl_neural"),
+    # Variants for negative rewards (issue 4), beside the faithful tsdl and l2, never instead.
+    Series("tsdl_normalized", "tsdl", dict(aggregation="normalized")),
+    Series("l2_normalized", "l2", dict(aggregation="normalized")),
+    Series("tsdl_offset", "tsdl", dict(reward_offset=PENDULUM_REWARD_OFFSET)),  # Pendulum only
 )}
 
 #: Figure 6.5a: the four adjacency/weighting schemes and L2.
 ABLATION = ("tsdl", "tsdl_undirected", "tsdl_binary", "tsdl_binary_undirected", "l2")
-#: The lines of the learning-curve figures (6.1-6.4, 6.5b/c).
-MAIN = ("tsdl", "l2", "ppo", "trpo", "ppo_zoo", "trpo_zoo")
+#: The lines of the learning-curve figures (6.1-6.4, 6.5b/c), and the neural distance.
+MAIN = ("tsdl", "l2", "ppo", "trpo", "ppo_zoo", "trpo_zoo", "tsdl_neural")
+#: Remedies for the negative-reward effect, drawn beside tsdl and l2 in variants.png.
+VARIANTS = ("tsdl_normalized", "l2_normalized", "tsdl_offset")
 
 
 def series(label, key="methods"):
@@ -54,6 +67,24 @@ def series(label, key="methods"):
 
 
 @dataclass(frozen=True)
+class Override:
+    """A series's exceptions to its profile on one domain, for series too costly to run on the
+    whole grid. A config key (``sizes``, ``n_seeds``, ``epsilon_factors``, ``ks``,
+    ``method_params``) still wins over them, for every series."""
+
+    sizes: Optional[tuple] = None    # training episodes per cell (None: the profile's)
+    n_seeds: Optional[int] = None    # seeds (None: the profile's)
+    params: dict = field(default_factory=dict)  # fixed parameters; a fixed one is not swept
+
+    def __post_init__(self):
+        if self.sizes is not None and (not self.sizes or min(self.sizes) < 1):
+            raise ValueError(f"Override sizes must be a non-empty list of integers >= 1; got "
+                             f"{self.sizes!r}")
+        if self.n_seeds is not None and self.n_seeds < 1:
+            raise ValueError(f"Override n_seeds must be >= 1; got {self.n_seeds!r}")
+
+
+@dataclass(frozen=True)
 class Profile:
     name: str
     sizes: dict          # domain -> training episodes per cell
@@ -62,21 +93,45 @@ class Profile:
     epsilon_factors: tuple  # epsilon grid = thesis epsilon x these
     ks: tuple
     methods: dict        # domain -> series labels
+    overrides: dict = field(default_factory=dict)  # domain -> {series label: Override}
+
+    def __post_init__(self):
+        for domain, by_label in self.overrides.items():
+            extra = sorted(set(by_label) - set(self.methods.get(domain, ())))
+            if extra:
+                raise ValueError(f"profile {self.name!r}: overrides for {domain} name series "
+                                 f"{extra} that it does not run on {domain}")
+
+    def override(self, domain, label):
+        return self.overrides.get(domain, {}).get(label, Override())
 
 
 _THESIS = {d: ("tsdl", "l2", "ppo", "trpo") for d in DOMAIN_ORDER}
 _THESIS["lunarlander"] = ABLATION + ("ppo", "trpo")
 _ZOO = ("ppo_zoo", "trpo_zoo")
+# The variants where rewards are negative (Pendulum alone has no terminal states, so only there
+# is a reward offset harmless).
+_VARIANTS = dict(acrobot=("tsdl_normalized", "l2_normalized"),
+                 pendulum=("tsdl_normalized", "l2_normalized", "tsdl_offset"),
+                 lunarlander=("tsdl_normalized", "l2_normalized"))
 _LONG = (5, 10, 20, 30, 50, 75, 100, 150, 200)  # CartPole, Catcher: cheap episodes
 _SHORT = (5, 10, 20, 30, 50, 75, 100)            # Acrobot, Pendulum, Lunar Lander
+# epsilon=None is the thesis's epsilon of the domain, fixed rather than swept.
+_THESIS_EPS = dict(epsilon=None)
+
+
+def _with(base, extra):
+    return {d: tuple(base[d]) + tuple(extra.get(d, ())) for d in DOMAIN_ORDER}
+
 
 PROFILES = {
     # The tests' profile: seconds, TSDL and L2 only unless a test says otherwise.
     "tiny": Profile("tiny", sizes={d: (2, 3) for d in DOMAIN_ORDER}, n_seeds=2,
                     test_episodes={d: 2 for d in DOMAIN_ORDER}, epsilon_factors=(1.0,), ks=(3,),
                     methods={d: ("tsdl", "l2") for d in DOMAIN_ORDER}),
-    # Every series (the zoo ones too) with a coarse size grid and the thesis's epsilon: all five
-    # domains in about 10 minutes on 2 cores (estimate; docs/experiments.md).
+    # Every series (the zoo ones and the variants too) with a coarse size grid and the thesis's
+    # epsilon; the neural distance on CartPole's three largest sizes with a 60 s fit, so that all
+    # five domains take about 17 minutes on 2 cores (estimate: --estimate, docs/experiments.md).
     "quick": Profile(
         "quick",
         sizes=dict(cartpole=(5, 20, 50, 100, 200), catcher=(5, 20, 50, 100, 200),
@@ -85,11 +140,15 @@ PROFILES = {
         n_seeds=2,
         test_episodes={d: 10 for d in DOMAIN_ORDER},
         epsilon_factors=(1.0,), ks=(5,),
-        methods={d: m + _ZOO for d, m in _THESIS.items()}),
+        methods=_with({d: m + _ZOO for d, m in _THESIS.items()},
+                      dict(_VARIANTS, cartpole=("tsdl_neural",))),
+        overrides=dict(cartpole=dict(tsdl_neural=Override(
+            sizes=(50, 100, 200), params=dict(fit_seconds=60.0))))),
     # The thesis's comparison: 10 seeds, epsilon swept around the thesis's value, 100 test
     # episodes where they are cheap (20 where a test episode is up to 500-1000 steps of graph
-    # queries): about 125 minutes for all domains on 2 cores (estimate; docs/experiments.md).
-    # The zoo series add about 35 minutes: add_methods=[ppo_zoo, trpo_zoo].
+    # queries); the variants with the thesis's epsilon (not swept) and the neural distance on
+    # 3 seeds of a few sizes (about 2.5 CPU minutes a cell). Estimate: --estimate and
+    # docs/experiments.md. The zoo series add about 35 minutes: add_methods=[ppo_zoo, trpo_zoo].
     "full": Profile(
         "full",
         sizes=dict(cartpole=_LONG, catcher=_LONG, acrobot=_SHORT, pendulum=_SHORT,
@@ -97,5 +156,15 @@ PROFILES = {
         n_seeds=10,
         test_episodes=dict(cartpole=100, catcher=100, acrobot=20, pendulum=20, lunarlander=20),
         epsilon_factors=(0.8, 1.0, 1.25), ks=(5,),
-        methods=_THESIS),
+        methods=_with(_THESIS, dict(_VARIANTS, cartpole=("tsdl_neural",),
+                                    acrobot=_VARIANTS["acrobot"] + ("tsdl_neural",))),
+        overrides=dict(
+            cartpole=dict(tsdl_neural=Override(sizes=(50, 100, 200), n_seeds=3,
+                                               params=dict(_THESIS_EPS, fit_seconds=120.0))),
+            acrobot=dict(tsdl_neural=Override(sizes=(50, 100), n_seeds=3,
+                                              params=dict(_THESIS_EPS, fit_seconds=120.0)),
+                         tsdl_normalized=Override(params=_THESIS_EPS)),
+            pendulum=dict(tsdl_normalized=Override(params=_THESIS_EPS),
+                          tsdl_offset=Override(params=_THESIS_EPS)),
+            lunarlander=dict(tsdl_normalized=Override(params=_THESIS_EPS)))),
 }

@@ -46,9 +46,15 @@ class Entry:
 
 
 def _grid(cfg, profile, domain, s):
-    """(fixed params, {param: values}) of series ``s`` on ``domain``."""
+    """(fixed params, {param: values}) of series ``s`` on ``domain``: the series's own, then the
+    profile's override for it, then the config's ``method_params``, each winning over the last."""
     method = get_method(s.method)
-    fixed, grid = dict(s.fixed), {}
+    over = dict(profile.override(domain, s.label).params)
+    if cfg.epsilon_factors:  # a grid the config asks for beats the profile's fixed value
+        over.pop("epsilon", None)
+    if cfg.ks:
+        over.pop("k", None)
+    fixed, grid = dict(s.fixed, **over), {}
     factors = cfg.epsilon_factors or profile.epsilon_factors
     if "epsilon" in method.defaults and "epsilon" not in fixed and domain in THESIS_EPSILON:
         grid["epsilon"] = [round(THESIS_EPSILON[domain] * f, 6) for f in factors]
@@ -68,24 +74,32 @@ def _grid(cfg, profile, domain, s):
     return fixed, grid
 
 
+def _labels(cfg, profile, domain):
+    labels = list(cfg.methods or profile.methods[domain])
+    return labels + [lab for lab in cfg.add_methods or () if lab not in labels]
+
+
 def plan(cfg, domain):
     """Every (series, cell) of the sweep on ``domain``, in a deterministic order."""
     profile = PROFILES[cfg.profile]
-    labels = list(cfg.methods or profile.methods[domain])
-    labels += [lab for lab in cfg.add_methods or () if lab not in labels]
-    sizes = cfg.sizes or list(profile.sizes[domain])
-    n_seeds = cfg.n_seeds or profile.n_seeds
-    seeds = range(cfg.first_seed, cfg.first_seed + n_seeds)
+    labels = _labels(cfg, profile, domain)
     test_episodes = cfg.test_episodes or profile.test_episodes[domain]
-    unknown = sorted(set(cfg.method_params or {}) - set(labels))
+    # With domain=all, method_params may name a series that only some domains run.
+    domains = DOMAIN_ORDER if cfg.domain == "all" else [domain]
+    run = sorted({lab for d in domains for lab in _labels(cfg, profile, d)})
+    unknown = sorted(set(cfg.method_params or {}) - set(run))
     if unknown:
         raise ValueError(f"config key 'method_params' names series {unknown} that this sweep "
-                         f"does not run; it runs {labels}")
+                         f"does not run; it runs {run}")
     entries = []
     for label in labels:
         s = series(label)
         method = get_method(s.method)
         fixed, grid = _grid(cfg, profile, domain, s)
+        over = profile.override(domain, label)
+        sizes = cfg.sizes or list(over.sizes or profile.sizes[domain])
+        n_seeds = cfg.n_seeds or over.n_seeds or profile.n_seeds
+        seeds = range(cfg.first_seed, cfg.first_seed + n_seeds)
         keys = sorted(grid)
         for values in itertools.product(*(grid[k] for k in keys)):
             swept = dict(zip(keys, values))
@@ -182,13 +196,14 @@ _FIRST = ("label", "method", "n_episodes", "seed", "mean_return", "std_return", 
           "min_return", "train_env_steps", "train_episodes", "wall_seconds", "cpu_seconds",
           "train_seconds",
           "test_seconds", "seconds_per_test_episode", "chosen", "setting", "test_episodes",
-          "cell_id")
+          "cell_id", "profile")
 _RENAME = dict(mean="mean_return", std="std_return", max="max_return", min="min_return",
                seconds_per_episode="seconds_per_test_episode")
 
 
-def table(entries, store):
-    """The rows of runs.csv for the finished cells of ``entries``, with the ``chosen`` flag."""
+def table(entries, store, profile=""):
+    """The rows of runs.csv for the finished cells of ``entries``, with the ``chosen`` flag and
+    the name of the sweep's ``profile`` (the report says which profile produced its numbers)."""
     rows = []
     for e in entries:
         rec = store.load(e.cell.id)
@@ -197,7 +212,7 @@ def table(entries, store):
         res = rec["result"]
         row = dict(label=e.label, method=e.cell.method, n_episodes=e.cell.n_episodes,
                    seed=e.cell.seed, setting=e.setting, test_episodes=e.cell.test_episodes,
-                   cell_id=e.cell.id)
+                   cell_id=e.cell.id, profile=profile)
         for key, value in res.items():
             if isinstance(value, (list, dict)):
                 continue  # per-episode lists stay in the cell's JSON
@@ -261,14 +276,15 @@ def run_sweep(cfg):
 
     def refresh(domain):  # at most every few seconds: a sweep may finish several cells a second
         if time.monotonic() - last.get(domain, -1e9) >= _CSV_EVERY_S:
-            write_csv(stores[domain].root / "runs.csv", table(plans[domain], stores[domain]))
+            write_csv(stores[domain].root / "runs.csv",
+                      table(plans[domain], stores[domain], cfg.profile))
             last[domain] = time.monotonic()
 
     entries = [e for d in domains for e in plans[d]]
     ran, skipped, failures = execute(entries, cfg, stores.__getitem__, refresh)
     summary = dict(ran=ran, skipped=skipped, failed=failures, domains={})
     for d in domains:
-        rows = table(plans[d], stores[d])
+        rows = table(plans[d], stores[d], cfg.profile)
         write_csv(stores[d].root / "runs.csv", rows)
         figures = []
         if cfg.plots and rows:

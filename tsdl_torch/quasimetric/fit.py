@@ -40,7 +40,7 @@ def pair_loss(pred, true, cfg, d_hi):
 
 
 def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_dir=None,
-        resume=False, progress=True, **options):
+        resume=False, progress=True, job_config=None, **options):
     """Train ``model`` to regress the exact distances of ``graph_distance``.
 
     ``cfg`` is a :class:`TrainConfig` (or give its fields as keyword options). ``transitions``
@@ -49,7 +49,9 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
     on the validation loss and ``checkpoint.pt`` a resumable state every ``checkpoint_every``
     steps; ``resume=True`` continues from it with the same optimiser state and data order.
     ``writer`` (a TensorBoard SummaryWriter) receives the losses, the metrics and the learning
-    rate. Returns the history: a list of evaluation dicts.
+    rate. ``job_config`` (the resolved config of the job that called) is stored in the checkpoints.
+    Resuming with a training config that differs from the checkpoint's raises ``ValueError``.
+    Returns the history: a list of evaluation dicts.
     """
     if not isinstance(graph_distance, GraphDistance):
         raise ValueError(f"graph_distance must be a GraphDistance; got {type(graph_distance).__name__}")
@@ -64,7 +66,8 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
         torch.set_num_threads(cfg.threads)
     device = model.device
     rng = np.random.default_rng(cfg.seed)
-    data = PairData(graph_distance, transitions, rng, holdout=cfg.holdout, k_local=cfg.k_local,
+    data = PairData(graph_distance, transitions, rng, holdout=cfg.holdout if cfg.evaluate else 0.0,
+                    k_local=cfg.k_local, evaluate=cfg.evaluate,
                     eval_sources=cfg.eval_sources, eval_dests=cfg.eval_dests, eval_k=cfg.eval_k,
                     n_candidates=cfg.n_candidates)
     states = torch.as_tensor(graph_distance.graph.states_, dtype=torch.float32, device=device)
@@ -76,12 +79,20 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
 
     if resume and ckpt is not None and ckpt.exists():
         state = load_checkpoint(ckpt, "QuasimetricTraining", map_location=device)
+        saved = {k: v for k, v in state["config"].items() if k != "threads"}
+        now = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"}
+        changed = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
+        if changed:  # a resumed run must be the run that was killed
+            raise ValueError(f"cannot resume from {str(ckpt)!r}: the training config differs in "
+                             f"{changed} (checkpoint: {[saved.get(k) for k in changed]}, now: "
+                             f"{[now.get(k) for k in changed]})")
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["optimizer"])
         sched.load_state_dict(state["scheduler"])
         rng.bit_generator.state = state["rng"]
         data.pool_src = np.asarray(state["pool_src"])
         data.pool_rows = data.rows_for(data.pool_src)
+        data.pool_cand = data.candidates_for(data.pool_src)
         history, best, start = state["history"], state["best"], state["step"]
         d_hi = state["d_hi"]
     else:
@@ -113,7 +124,7 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
         if step % 50 == 0:
             bar.set_postfix(loss=f"{loss.item():.3g}")
         out_of_time = cfg.time_limit is not None and time.perf_counter() - t0 > cfg.time_limit
-        if step % cfg.eval_every == 0 or step == cfg.steps or out_of_time:
+        if cfg.evaluate and (step % cfg.eval_every == 0 or step == cfg.steps or out_of_time):
             metrics = evaluate_model(model, data, cfg, d_hi)
             metrics.update(step=step, seconds=time.perf_counter() - t0)
             history.append(metrics)
@@ -123,15 +134,18 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
                         writer.add_scalar(key if "/" in key else f"eval/{key}", v, step)
             if run_dir is not None and metrics["loss/val"] < best:
                 best = metrics["loss/val"]
-                model.save(Path(run_dir) / "model.pt", extra=dict(step=step, metrics=metrics))
+                model.save(Path(run_dir) / "model.pt",
+                           extra=dict(step=step, metrics=metrics, job_config=job_config or {}))
             model.train()
         if ckpt is not None and (step % cfg.checkpoint_every == 0 or step == cfg.steps
                                  or out_of_time):
+            if writer is not None:  # events up to the checkpoint must survive a kill
+                writer.flush()
             save_checkpoint(ckpt, "QuasimetricTraining", dict(
                 model=model.state_dict(), optimizer=opt.state_dict(),
                 scheduler=sched.state_dict(), rng=rng.bit_generator.state,
                 pool_src=data.pool_src.tolist(), history=history, best=best, step=step,
-                d_hi=d_hi, config=dataclasses.asdict(cfg)))
+                d_hi=d_hi, config=dataclasses.asdict(cfg), job_config=job_config or {}))
         if out_of_time:
             break
     bar.close()

@@ -171,6 +171,7 @@ class QuasimetricDistance(nn.Module, Distance):
 
     # -- training and files ----------------------------------------------------------------------
     def fit(self, graph_distance, transitions=None, **train_options):
+        # options: cfg (a TrainConfig) or its fields, writer, run_dir, resume, progress
         """Train on exact distances of ``graph_distance``; see :func:`tsdl_torch.quasimetric.fit`."""
         from .fit import fit
         fit(self, graph_distance, transitions=transitions, **train_options)

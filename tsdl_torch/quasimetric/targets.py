@@ -43,7 +43,7 @@ class PairData:
     """Node splits, the local table, the global source pool and the fixed evaluation sets."""
 
     def __init__(self, gd, transitions, rng, *, holdout, k_local, eval_sources, eval_dests,
-                 eval_k, n_candidates=128):
+                 eval_k, n_candidates=128, evaluate=True):
         g = gd.graph
         self._tree, self.n_candidates = None, n_candidates
         self.gd, self.n = gd, g.n_nodes
@@ -72,7 +72,7 @@ class PairData:
             self.actions = None
         self.held = held
         self.train_nodes = np.flatnonzero(~held)
-        n_val = min(eval_sources, max(1, len(self.train_nodes) // 10))
+        n_val = min(eval_sources, max(1, len(self.train_nodes) // 10)) if evaluate else 0
         self.val_src = np.sort(rng.choice(self.train_nodes, n_val, replace=False))
         is_src = ~held
         is_src[self.val_src] = False
@@ -82,7 +82,8 @@ class PairData:
         self.k_local = min(k_local, len(self.train_nodes) - 1)
         self.local_d, self.local_j = local_table(gd, self.train_src, ~held, max(1, self.k_local))
         self.local_ok = self.local_j >= 0
-        self._eval_sets(rng, eval_dests, eval_k)
+        if evaluate:
+            self._eval_sets(rng, eval_dests, eval_k)
 
     # -- global pool -------------------------------------------------------------------------------
     def refresh_pool(self, rng, size, count=None):
