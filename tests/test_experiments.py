@@ -350,6 +350,9 @@ def test_cli_estimate_runs_nothing(tmp_path, capsys):
     assert out["cells"] > 300 and 0 < out["minutes"] < 20 and not list(tmp_path.iterdir())
     assert cli.main(["--report", "--estimate"]) == 2
     assert "do not combine" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        cli.main(["--report", "no_such_key=1"])
+    assert "unknown config key 'no_such_key' for ReportConfig" in capsys.readouterr().err
 
 
 def test_variant_series_run_and_record_their_parameters(tmp_path):
@@ -534,6 +537,7 @@ def _judge(claim_id, results=None, table61=None, **series):
     ("lunarlander_directed_proportional_best",
      dict(l2=_curve([-290, -140, -120, -90, -10], 5, _LL)), "partly"),
     ("lunarlander_directed_proportional_best", dict(tsdl_binary=None), "n/a"),
+    ("acrobot_l2_ahead", dict(l2=_curve([-300, -200], 10, (7, 9))), "n/a"),  # no shared size
 ])
 def test_claim_rules(claim_id, series, verdict):
     assert _judge(claim_id, **series)[0] == verdict

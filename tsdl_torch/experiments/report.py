@@ -348,7 +348,7 @@ def _sparsification(rows):
     verdict = YES if held == 3 else PARTLY if held else NO
     (su, ss), (ru, rs), (gu, gs), (lu, ls) = (num[k] for k in num)
     return verdict, (f"States {su:.0f} -> {ss:.0f} ({100 * ss / su:.0f} %); run time per test "
-                     f"episode {ru:.3f} -> {rs:.3f} s; learning {lu:.1f} -> {ls:.1f} s; test "
+                     f"episode {ru:.3f} -> {rs:.3f} s; learning {lu:.2f} -> {ls:.2f} s; test "
                      f"return {_f(gu)} -> {_f(gs)}.")
 
 
@@ -447,6 +447,8 @@ def judge(claim, curves, table61=None):
     missing = [lab for lab in claim.needs if not curves.has(lab)]
     if missing:
         return NA, f"The sweep did not run {', '.join(missing)}."
+    if not curves.common(*claim.needs):
+        return NA, f"No training-set size has all of {', '.join(claim.needs)}."
     return claim.judge(curves)
 
 
@@ -537,7 +539,7 @@ def _table61_md(rows):
         lines.append(f"| {title} | " + " | ".join(cells) + " |")
     r0 = rows[0]
     lines += ["", f"{r0['n_episodes']} random episodes, {r0['training_sets']} training set(s), "
-              f"{r0['test_episodes']} test episodes in all per variant. Learning time: graph "
+              f"{r0['test_episodes']} test episode(s) per variant in all. Learning time: graph "
               f"build (+ sparsification) + DkNN neighbour tables (the thesis's: all-pairs "
               f"distances)."]
     return lines

@@ -27,8 +27,10 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from .._io import atomic_path, write_json
+from ..config import config_dict
 from . import rl  # noqa: F401  (registers ppo and trpo)
 from .backends import BACKEND_FUNCS
 from .config import check
@@ -271,6 +273,10 @@ def run_sweep(cfg):
     domains = list(DOMAIN_ORDER) if cfg.domain == "all" else [cfg.domain]
     plans = {d: plan(cfg, d) for d in domains}
     stores = {d: ResultStore(Path(cfg.results_root) / d) for d in domains}
+    for d in domains:  # the resolved config beside the results it produced
+        stores[d].root.mkdir(parents=True, exist_ok=True)
+        with atomic_path(stores[d].root / "config.yaml") as tmp:
+            tmp.write_text(yaml.safe_dump(config_dict(cfg), sort_keys=True))
 
     last = {}
 
