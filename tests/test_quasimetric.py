@@ -136,7 +136,7 @@ def test_bad_checkpoints_and_dimensions(tmp_path):
 
 def test_pool_search_agrees_with_exhaustive_on_a_small_problem():
     torch.manual_seed(0)
-    m = QuasimetricDistance(2, latent_dim=32, hidden=32, pool=64, exhaustive_pairs=0)
+    m = QuasimetricDistance(2, latent_dim=32, hidden=32, pool=64, exhaustive_targets=0)
     rng = np.random.default_rng(0)
     targets = rng.uniform(-1, 1, (400, 2))
     queries = rng.uniform(-1, 1, (30, 2))

@@ -37,22 +37,53 @@ def _iqe_pair(xs, xo, y, n_comp, m, mix, use_max):
 
 
 @njit(parallel=True, cache=True)
-def iqe_pairs(xs, xo, Y, q, t, n_comp, m, mix, use_max):
-    """d(X[q[p]], Y[t[p]]) for every pair p; ``xs``/``xo`` are the sorted query latents."""
+def _iqe_pairs_parallel(xs, xo, Y, q, t, n_comp, m, mix, use_max):
     out = np.empty(q.shape[0], np.float64)
     for p in prange(q.shape[0]):
         out[p] = _iqe_pair(xs[q[p]], xo[q[p]], Y[t[p]], n_comp, m, mix, use_max)
     return out
 
 
+@njit(cache=True)
+def _iqe_pairs_serial(xs, xo, Y, q, t, n_comp, m, mix, use_max):
+    out = np.empty(q.shape[0], np.float64)
+    for p in range(q.shape[0]):
+        out[p] = _iqe_pair(xs[q[p]], xo[q[p]], Y[t[p]], n_comp, m, mix, use_max)
+    return out
+
+
+def iqe_pairs(xs, xo, Y, q, t, n_comp, m, mix, use_max):
+    """d(X[q[p]], Y[t[p]]) for every pair p; ``xs``/``xo`` are the sorted query latents.
+
+    Small batches (acting: one state, a pool of candidates) run on one thread: waking the thread
+    pool costs more than the work, and much more when other processes hold the cores.
+    """
+    kernel = _iqe_pairs_serial if len(q) < 20_000 else _iqe_pairs_parallel
+    return kernel(xs, xo, Y, q, t, n_comp, m, mix, use_max)
+
+
 @njit(parallel=True, cache=True)
-def iqe_matrix(xs, xo, Y, n_comp, m, mix, use_max):
-    """All distances from the sorted queries to the rows of Y: ``(len(xs), len(Y))``."""
+def _iqe_matrix_parallel(xs, xo, Y, n_comp, m, mix, use_max):
     out = np.empty((xs.shape[0], Y.shape[0]), np.float64)
     for i in prange(xs.shape[0]):
         for j in range(Y.shape[0]):
             out[i, j] = _iqe_pair(xs[i], xo[i], Y[j], n_comp, m, mix, use_max)
     return out
+
+
+@njit(cache=True)
+def _iqe_matrix_serial(xs, xo, Y, n_comp, m, mix, use_max):
+    out = np.empty((xs.shape[0], Y.shape[0]), np.float64)
+    for i in range(xs.shape[0]):
+        for j in range(Y.shape[0]):
+            out[i, j] = _iqe_pair(xs[i], xo[i], Y[j], n_comp, m, mix, use_max)
+    return out
+
+
+def iqe_matrix(xs, xo, Y, n_comp, m, mix, use_max):
+    """All distances from the sorted queries to the rows of Y: ``(len(xs), len(Y))``."""
+    kernel = _iqe_matrix_serial if len(xs) < 2 else _iqe_matrix_parallel
+    return kernel(xs, xo, Y, n_comp, m, mix, use_max)
 
 
 def sort_components(X, m):

@@ -30,7 +30,7 @@ class QuasimetricDistance(nn.Module, Distance):
     targets nearest to the query in standardised state space (a KD-tree), which is where a
     transition-count neighbour lies, since every path of d transitions covers at most d times the
     longest transition in L2. ``index(targets, search="exhaustive")`` (and, by default, a small
-    problem of at most ``exhaustive_pairs`` query-target pairs) evaluates the head on every pair
+    target set of at most ``exhaustive_targets`` states) evaluates the head on every pair
     instead: the reference the pool is measured against. On the CPU the IQE head runs through a compiled kernel that sorts each
     query's coordinates once.
 
@@ -49,15 +49,15 @@ class QuasimetricDistance(nn.Module, Distance):
         IQE component reduction.
     pool : int
         Candidate pool size per query for k-nearest queries.
-    exhaustive_pairs : int
-        Problems with at most this many pairs are searched exhaustively.
+    exhaustive_targets : int
+        Target sets of at most this many states are searched exhaustively by default.
 
     Shape:
         ``forward(x, y)``: states ``(..., state_dim)`` broadcastable -> ``(...)``.
     """
 
     def __init__(self, state_dim, head="iqe", latent_dim=256, hidden=256, n_layers=3,
-                 component_size=8, reduction="maxmean", pool=128, exhaustive_pairs=20_000_000):
+                 component_size=8, reduction="maxmean", pool=128, exhaustive_targets=1024):
         super().__init__()
         self.config = dict(
             state_dim=check_scalar(state_dim, "state_dim", numbers.Integral, low=1),
@@ -68,8 +68,8 @@ class QuasimetricDistance(nn.Module, Distance):
             component_size=check_scalar(component_size, "component_size", numbers.Integral, low=1),
             reduction=check_choice(reduction, "reduction", ("maxmean", "sum")),
             pool=check_scalar(pool, "pool", numbers.Integral, low=1),
-            exhaustive_pairs=check_scalar(exhaustive_pairs, "exhaustive_pairs", numbers.Integral,
-                                          low=0))
+            exhaustive_targets=check_scalar(exhaustive_targets, "exhaustive_targets",
+                                            numbers.Integral, low=0))
         self.dim = state_dim
         layers, width = [], state_dim
         for _ in range(n_layers):
@@ -222,7 +222,8 @@ class _LatentIndex(NeighborIndex):
         ZX = self.model.latents(X)
         n, m = len(X), self.n_targets
         kk = min(k, m)
-        small = n * m <= self.model.config["exhaustive_pairs"]
+        # a query costs a pass over every target exhaustively, over `pool` of them otherwise
+        small = m <= max(self.model.config["exhaustive_targets"], self.model.config["pool"])
         if self.search == "exhaustive" or (self.search == "auto" and small):
             d = np.empty((n, kk))
             i = np.empty((n, kk), np.int64)
