@@ -124,6 +124,13 @@ def _with(base, extra):
     return {d: tuple(base[d]) + tuple(extra.get(d, ())) for d in DOMAIN_ORDER}
 
 
+def _variant_overrides(domain, n_seeds=3):
+    """The full profile runs the variants on fewer seeds (and the thesis's epsilon), so that the
+    whole profile stays within 2.5 hours on 2 cores."""
+    return {label: Override(n_seeds=n_seeds, params=_THESIS_EPS if label.startswith("tsdl") else {})
+            for label in _VARIANTS[domain]}
+
+
 PROFILES = {
     # The tests' profile: seconds, TSDL and L2 only unless a test says otherwise.
     "tiny": Profile("tiny", sizes={d: (2, 3) for d in DOMAIN_ORDER}, n_seeds=2,
@@ -163,8 +170,7 @@ PROFILES = {
                                                params=dict(_THESIS_EPS, fit_seconds=120.0))),
             acrobot=dict(tsdl_neural=Override(sizes=(50, 100), n_seeds=3,
                                               params=dict(_THESIS_EPS, fit_seconds=120.0)),
-                         tsdl_normalized=Override(params=_THESIS_EPS)),
-            pendulum=dict(tsdl_normalized=Override(params=_THESIS_EPS),
-                          tsdl_offset=Override(params=_THESIS_EPS)),
-            lunarlander=dict(tsdl_normalized=Override(params=_THESIS_EPS)))),
+                         **_variant_overrides("acrobot")),
+            pendulum=_variant_overrides("pendulum"),
+            lunarlander=_variant_overrides("lunarlander"))),
 }
