@@ -80,6 +80,14 @@ class L2Distance(Distance):
                 raise ValueError(f"scale must be a 1-D array of positive finite numbers; got {scale!r}")
             self.dim = len(self.scale)
 
+    @classmethod
+    def standardized(cls, transitions):
+        """L2 on features divided by their std over a batch's observed states (the space of a
+        graph built with ``standardize=True``)."""
+        from .graph import _feature_scale
+        return cls(scale=_feature_scale(np.concatenate([transitions.observations,
+                                                        transitions.next_observations])))
+
     def _z(self, X, name):
         X = self._states(X, name)
         return X if self.scale is None else X / self.scale

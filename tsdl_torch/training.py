@@ -63,12 +63,7 @@ def run_dknn(cfg: DkNNConfig):
             run.scalar(f"graph/{key}", v)
         methods["tsdl"] = GraphDistance(graph, k_landmark=cfg.k_landmark, progress=cfg.progress)
     if "l2" in cfg.methods:
-        scale = None
-        if cfg.standardize:
-            import numpy as np
-            from .graph import _feature_scale
-            scale = _feature_scale(np.concatenate([tr.observations, tr.next_observations]))
-        methods["l2"] = L2Distance(scale=scale)
+        methods["l2"] = L2Distance.standardized(tr) if cfg.standardize else L2Distance()
 
     hparam_metrics = {}
     for name, dist in methods.items():

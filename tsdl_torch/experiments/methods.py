@@ -39,7 +39,7 @@ from ..distances import GraphDistance, L2Distance
 from ..dknn import AGGREGATIONS, DkNN
 from ..envs import DOMAINS
 from ..evaluation import evaluate
-from ..graph import WEIGHTINGS, TSDLGraph, _feature_scale, sparsify
+from ..graph import WEIGHTINGS, TSDLGraph, sparsify
 
 #: The thesis's epsilon per domain (chapter 6; the same values as configs/<domain>.yaml).
 THESIS_EPSILON = dict(cartpole=0.25, catcher=0.19, acrobot=0.13, pendulum=0.06, lunarlander=0.05)
@@ -277,10 +277,7 @@ def tsdl_distance(transitions, graph, params):
 @register_distance("l2", DKNN_PARAMS)
 def l2_distance(transitions, graph, params):
     """Ambient L2 distance (features divided by their std when ``standardize``)."""
-    if not params["standardize"]:
-        return L2Distance()
-    return L2Distance(scale=_feature_scale(np.concatenate([transitions.observations,
-                                                           transitions.next_observations])))
+    return L2Distance.standardized(transitions) if params["standardize"] else L2Distance()
 
 
 #: Parameters of the neural quasimetric fitted to the cell's exact TSDL graph.
