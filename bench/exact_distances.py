@@ -42,11 +42,9 @@ def main():
     graph_s = time.perf_counter() - t
     model = T.DkNN(T.GraphDistance(g), tr, k=a.k)
     t = time.perf_counter()
-    model._build_tables()
-    tables_s = time.perf_counter() - t
-    t = time.perf_counter()
     model.fit()
-    fit_s = time.perf_counter() - t  # fit rebuilds the tables, then value iteration
+    fit_s = time.perf_counter() - t
+    tables_s = model.timings_["tables"]
 
     # All-pairs reference on a sample of sources: full Dijkstra rows, then the k nearest samples
     # of each action sorted by (distance, node, sample), as the kernel breaks ties.
@@ -66,7 +64,7 @@ def main():
             per_action.append((d[o], samples[o]))
         ref.append(per_action)
     ref_s = (time.perf_counter() - t) / len(rows) * len(model.states_)
-    agree = ties = compared = 0
+    agree = compared = 0
     for r, row in enumerate(rows):
         for act in range(tr.n_actions):
             d_ref, i_ref = ref[r][act]

@@ -47,7 +47,7 @@ def landmark_baseline(gd, tr, data):
     gd2 = T.GraphDistance(g2)
     sp = data.splits["trajectories"]
     states = gd.graph.states_
-    src, dst, true = states[sp["src"]], states[sp["dst"]], sp["d"]
+    dst, true = states[sp["dst"]], sp["d"]
     pred = np.empty(len(true))
     for u in np.unique(sp["src"]):  # one Dijkstra per source
         rows = sp["src"] == u

@@ -2,7 +2,6 @@ import numpy as np
 import pytest
 
 import tsdl_torch as T
-from conftest import make_batch
 
 
 def good(n=4, d=2):
@@ -82,8 +81,3 @@ def test_collect_is_reproducible_and_well_formed():
     np.testing.assert_array_equal(a.next_observations[:-1][inside], a.observations[1:][inside])
     with pytest.raises(ValueError, match="n_episodes"):
         T.collect("tsdl/CartPole-v0", 0, seed=0)
-
-
-def test_make_batch_helper_shapes():
-    t = make_batch([0, 1], [0, 0], [1, 2])
-    assert t.observations.shape == (2, 1)

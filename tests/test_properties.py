@@ -73,18 +73,8 @@ def _triangle_ok(D, tol=1e-9):
 
 def _bfs_hops(adjacency):
     """Hop counts over the graph's own edge structure (every edge weighs 1)."""
-    n = adjacency.shape[0]
-    out = np.full((n, n), np.inf)
-    for s in range(n):
-        out[s, s] = 0
-        q = deque([s])
-        while q:
-            u = q.popleft()
-            for v in adjacency.indices[adjacency.indptr[u]:adjacency.indptr[u + 1]]:
-                if not np.isfinite(out[s, v]):
-                    out[s, v] = out[s, u] + 1
-                    q.append(v)
-    return out
+    coo = adjacency.tocoo()
+    return _bfs_over(adjacency.shape[0], zip(coo.row.tolist(), coo.col.tolist()))
 
 
 def _algorithm1_edges(batch, epsilon, directed):

@@ -20,7 +20,7 @@ from scipy.spatial.distance import cdist
 
 from ._checks import check_scalar, check_states
 from ._search import bounded_knn, merge_landmarks
-from .graph import TSDLGraph
+from .graph import TSDLGraph, _row_keys
 
 
 class Distance:
@@ -220,7 +220,7 @@ class GraphDistance(Distance):
         if ynov.any():
             D[:, ynov] = (DX[:, cpos(yl)] + yo[None]).min(axis=2)
             if xnov.any():  # a novel state is at distance 0 from itself
-                same = _keys(X[xnov])[:, None] == _keys(Y[ynov])[None, :]
+                same = _row_keys(X[xnov])[:, None] == _row_keys(Y[ynov])[None, :]
                 sub = D[np.ix_(xnov, ynov)]
                 sub[same] = 0.0
                 D[np.ix_(xnov, ynov)] = sub
@@ -244,11 +244,6 @@ class GraphDistance(Distance):
             bar.update(len(sources[s:s + step]))
         bar.close()
         return out_d, out_i
-
-
-def _keys(X):
-    from .graph import _row_keys
-    return _row_keys(X)
 
 
 class _GraphIndex(NeighborIndex):

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numbers
+import time
 import warnings
 
 import numpy as np
@@ -153,8 +154,6 @@ class DkNN:
 
     def fit(self, progress=False):
         """Build the neighbour tables and run value iteration to the fixed point."""
-        import time
-
         from tqdm.auto import tqdm
 
         t0 = time.perf_counter()

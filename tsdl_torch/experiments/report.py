@@ -221,11 +221,19 @@ def _cartpole_pg_need_more(c):
         f"(sizes up to {top}).{_zoo_note(c, level)}")
 
 
-def _catcher_plateau(c):
+def _tsdl_plateau(c):
+    """TSDL's plateau and best, or the "does not improve" verdict when there is no plateau."""
     p = c.plateau("tsdl")
     n_best, best = c.best("tsdl")
-    if p is None:
-        return NO, f"TSDL-DkNN does not improve over its smallest size (best {_f(best)})."
+    flat = None if p is not None else (
+        NO, f"TSDL-DkNN does not improve over its smallest size (best {_f(best)}).")
+    return p, n_best, best, flat
+
+
+def _catcher_plateau(c):
+    p, n_best, best, flat = _tsdl_plateau(c)
+    if flat:
+        return flat
     verdict = YES if p <= 100 else PARTLY if p <= 150 else NO
     return verdict, (f"TSDL-DkNN plateaus at n = {p}: {_pm(c, 'tsdl', p)} (best {_f(best)} at "
                      f"n = {n_best}).")
@@ -294,10 +302,9 @@ def _pendulum_ahead(c):
 
 
 def _pendulum_plateau(c):
-    p = c.plateau("tsdl")
-    n_best, best = c.best("tsdl")
-    if p is None:
-        return NO, f"TSDL-DkNN does not improve over its smallest size (best {_f(best)})."
+    p, n_best, best, flat = _tsdl_plateau(c)
+    if flat:
+        return flat
     level = float(np.mean([c.mean("tsdl", n) for n in c.ns("tsdl") if n >= p]))
     early, near = p <= 75, -250 <= level <= -150
     verdict = YES if early and near else PARTLY if early or near else NO
