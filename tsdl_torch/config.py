@@ -243,13 +243,15 @@ def config_dict(cfg):
 
 def parse_args(cls, argv=None, description=None):
     """CLI for a config dataclass: ``--config FILE``, ``--key value`` and ``key=value`` overrides."""
-    p = argparse.ArgumentParser(description=description or cls.__doc__,
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(description=description or cls.__doc__)
     p.add_argument("--config", help="YAML file with config keys")
     for name, f in config_fields(cls).items():
         default = f.default if f.default is not dataclasses.MISSING else None
-        p.add_argument(f"--{name.replace('_', '-')}", dest=name, default=None,
-                       help=f"{f.metadata.get('help', '')} (default: {default!r})")
+        text = f.metadata.get("help", "")
+        if "default" not in text:  # a help that explains its default keeps its own words
+            text = f"{text} (default: {default!r})"
+        # argparse's default stays None: only the keys given on the command line override.
+        p.add_argument(f"--{name.replace('_', '-')}", dest=name, default=None, help=text)
     p.add_argument("overrides", nargs="*", metavar="key=value", help="more overrides")
     ns = p.parse_args(argv)
     overrides = [f"{k}={v}" for k, v in vars(ns).items()

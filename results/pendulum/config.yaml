@@ -9,8 +9,8 @@ methods: null
 n_seeds: null
 n_workers: null
 plots: true
-profile: quick
-progress: false
+profile: full
+progress: true
 ray_address: null
 results_root: results
 resume: true

@@ -40,7 +40,7 @@ class ExperimentConfig(RunnerConfig):
 
     domain: str = _f("cartpole", "domain to sweep, or 'all'", choices=tuple(DOMAINS) + ("all",))
     profile: str = _f("full", "sizes, seeds, test episodes and grids (tiny: the tests'; quick: "
-                      "every domain in ~16 min on 2 cores; full: all in ~2.7 h; --estimate "
+                      "every domain in ~16 min on 2 cores; full: all in ~2.5 h; --estimate "
                       "prints the estimate)", choices=("tiny", "quick", "full"))
     methods: Optional[list] = _f(None, "series to run (tsdl, tsdl_undirected, tsdl_binary, "
                                  "tsdl_binary_undirected, l2, ppo, trpo, ppo_zoo, trpo_zoo, "
