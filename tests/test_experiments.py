@@ -294,10 +294,10 @@ def test_profile_overrides_restrict_costly_series_and_config_keys_win(tmp_path):
     from collections import Counter
     full = config(tmp_path, "profile=full")
     neural = [e.cell for e in plan(full, "acrobot") if e.label == "tsdl_neural"]
-    assert {c.n_episodes for c in neural} == {50, 100} and {c.seed for c in neural} == {0, 1, 2}
-    assert {(c.params["epsilon"], c.params["fit_seconds"]) for c in neural} == {(0.13, 120.0)}
+    assert {c.n_episodes for c in neural} == {100} and {c.seed for c in neural} == {0, 1, 2}
+    assert {(c.params["epsilon"], c.params["fit_seconds"]) for c in neural} == {(0.13, 60.0)}
     cartpole = Counter(e.label for e in plan(full, "cartpole"))
-    assert cartpole["tsdl_neural"] == 9 and cartpole["tsdl"] == 9 * 10 * 3  # tsdl still swept
+    assert cartpole["tsdl_neural"] == 6 and cartpole["tsdl"] == 8 * 10 * 3  # tsdl still swept
     for domain, variants in [("cartpole", set()), ("catcher", set()),
                              ("acrobot", {"tsdl_normalized", "l2_normalized"}),
                              ("pendulum", {"tsdl_normalized", "l2_normalized", "tsdl_offset"}),

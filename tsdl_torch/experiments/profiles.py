@@ -114,7 +114,8 @@ _ZOO = ("ppo_zoo", "trpo_zoo")
 _VARIANTS = dict(acrobot=("tsdl_normalized", "l2_normalized"),
                  pendulum=("tsdl_normalized", "l2_normalized", "tsdl_offset"),
                  lunarlander=("tsdl_normalized", "l2_normalized"))
-_LONG = (5, 10, 20, 30, 50, 75, 100, 150, 200)  # CartPole, Catcher: cheap episodes
+_LONG = (5, 10, 20, 30, 50, 75, 100, 150, 200)  # Catcher: cheap episodes
+_CARTPOLE = (5, 10, 20, 30, 50, 75, 100, 200)   # 150 left out for time (PPO/TRPO are costly)
 _SHORT = (5, 10, 20, 30, 50, 75, 100)            # Acrobot, Pendulum, Lunar Lander
 # epsilon=None is the thesis's epsilon of the domain, fixed rather than swept.
 _THESIS_EPS = dict(epsilon=None)
@@ -154,11 +155,12 @@ PROFILES = {
     # The thesis's comparison: 10 seeds, epsilon swept around the thesis's value, 100 test
     # episodes where they are cheap (20 where a test episode is up to 500-1000 steps of graph
     # queries); the variants with the thesis's epsilon (not swept) and the neural distance on
-    # 3 seeds of a few sizes (about 2.5 CPU minutes a cell). Estimate: --estimate and
-    # docs/experiments.md. The zoo series add about 35 minutes: add_methods=[ppo_zoo, trpo_zoo].
+    # 3 seeds of the largest sizes with a 60 s fit (about 1.7 CPU minutes a cell); CartPole
+    # without n = 150, so that all fits 2.5 hours. Estimate: --estimate and docs/experiments.md.
+    # The zoo series add about 35 minutes: add_methods=[ppo_zoo, trpo_zoo].
     "full": Profile(
         "full",
-        sizes=dict(cartpole=_LONG, catcher=_LONG, acrobot=_SHORT, pendulum=_SHORT,
+        sizes=dict(cartpole=_CARTPOLE, catcher=_LONG, acrobot=_SHORT, pendulum=_SHORT,
                    lunarlander=_SHORT),
         n_seeds=10,
         test_episodes=dict(cartpole=100, catcher=100, acrobot=20, pendulum=20, lunarlander=20),
@@ -166,10 +168,10 @@ PROFILES = {
         methods=_with(_THESIS, dict(_VARIANTS, cartpole=("tsdl_neural",),
                                     acrobot=_VARIANTS["acrobot"] + ("tsdl_neural",))),
         overrides=dict(
-            cartpole=dict(tsdl_neural=Override(sizes=(50, 100, 200), n_seeds=3,
-                                               params=dict(_THESIS_EPS, fit_seconds=120.0))),
-            acrobot=dict(tsdl_neural=Override(sizes=(50, 100), n_seeds=3,
-                                              params=dict(_THESIS_EPS, fit_seconds=120.0)),
+            cartpole=dict(tsdl_neural=Override(sizes=(100, 200), n_seeds=3,
+                                               params=dict(_THESIS_EPS, fit_seconds=60.0))),
+            acrobot=dict(tsdl_neural=Override(sizes=(100,), n_seeds=3,
+                                              params=dict(_THESIS_EPS, fit_seconds=60.0)),
                          **_variant_overrides("acrobot")),
             pendulum=_variant_overrides("pendulum"),
             lunarlander=_variant_overrides("lunarlander"))),

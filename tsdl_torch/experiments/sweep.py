@@ -34,6 +34,7 @@ from ..config import config_dict
 from . import rl  # noqa: F401  (registers ppo and trpo)
 from .backends import BACKEND_FUNCS
 from .config import check
+from .cost import OVERHEAD_S, cell_seconds
 from .methods import THESIS_EPSILON, Cell, get_method
 from .profiles import DOMAIN_ORDER, PROFILES, series
 
@@ -171,8 +172,17 @@ def execute(entries, runner, store_of, on_result=None):
               Path(runner.run_root) / c.domain / c.id if runner.tensorboard else None)
              for c in todo]
     failures = []
-    bar = tqdm(total=len(cells), initial=len(cells) - len(todo), desc="sweep", unit="cell",
-               disable=not runner.progress, dynamic_ncols=True)
+    # The bar advances by each cell's estimated cost, not by one: cells differ 100-fold in cost
+    # and run largest first, so a count-based time left would be far off for most of the sweep.
+    cost = {cid: cell_seconds(c) or OVERHEAD_S for cid, c in cells.items()}
+    done = len(cells) - len(todo)
+
+    def desc():
+        return f"sweep {done}/{len(cells)} cells" + (f", {len(failures)} failed" if failures else "")
+
+    bar = tqdm(total=sum(cost.values()), initial=sum(cost.values()) - sum(cost[c.id] for c in todo),
+               desc=desc(), disable=not runner.progress, dynamic_ncols=True,
+               bar_format="{desc}: {percentage:3.0f}%|{bar}| [{elapsed}<{remaining}]")
     try:
         backend = BACKEND_FUNCS[runner.backend]
         for (cell, _, _), status, payload in backend(tasks, runner.n_workers, runner.ray_address):
@@ -185,9 +195,9 @@ def execute(entries, runner, store_of, on_result=None):
                 store.write_failure(cell, payload)
                 failures.append(dict(id=cell.id, domain=cell.domain, error=payload))
                 bar.write(f"cell {cell.id} ({cell.domain}) failed:\n{payload}")
-            bar.update(1)
-            if failures:
-                bar.set_postfix(failed=len(failures))
+            done += 1
+            bar.set_description_str(desc(), refresh=False)
+            bar.update(cost[cell.id])
     finally:
         bar.close()
     return len(todo), len(cells) - len(todo), failures
