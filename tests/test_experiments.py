@@ -278,6 +278,19 @@ def test_rl_cells_respect_the_budget(tmp_path, method, preset):
         assert res["train_episodes"] == 3
 
 
+def test_rl_cell_without_tensorboard_leaves_no_sb3_folder(tmp_path, monkeypatch):
+    import tempfile
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where SB3 would make SB3-<time>
+    m = get_method("ppo")
+    cell = Cell("cartpole", "ppo", 2, 0, m.resolve(dict(preset="thesis")), 1, 10_000)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        status, res = execute_cell(cell, m, None, limit=False)
+    assert status == "ok", res
+    assert not list(tmp_path.glob("SB3-*"))
+
+
 def test_shipped_experiment_configs_and_thesis_epsilons():
     import yaml
     from tsdl_torch.experiments import THESIS_EPSILON

@@ -225,9 +225,10 @@ def run_rl(cell, log, *, algo):
     t0 = time.perf_counter()
     venv = make_rl_env(cell.env_id, n_envs, cell.seed, perm, normalize)
     model = Algo("MlpPolicy", venv, seed=cell.seed, device=p["device"], verbose=0, **hp)
-    if log.dir is not None:
-        from stable_baselines3.common.logger import configure
-        model.set_logger(configure(str(log.dir), ["tensorboard"]))
+    from stable_baselines3.common.logger import Logger, configure
+    # Without a logger of our own SB3 makes an empty /tmp/SB3-<time> folder for every model.
+    model.set_logger(configure(str(log.dir), ["tensorboard"]) if log.dir is not None
+                     else Logger(folder=None, output_formats=[]))
     budget = EpisodeBudget(cell.n_episodes, log)
     # An upper bound only: the callback stops training when the budget is spent.
     cap = (cell.n_episodes + 1) * max_steps * n_envs + model.n_steps * n_envs
