@@ -311,6 +311,11 @@ def test_profile_overrides_restrict_costly_series_and_config_keys_win(tmp_path):
     assert {(c.params["epsilon"], c.params["fit_seconds"]) for c in neural} == {(0.13, 60.0)}
     cartpole = Counter(e.label for e in plan(full, "cartpole"))
     assert cartpole["tsdl_neural"] == 6 and cartpole["tsdl"] == 8 * 10 * 3  # tsdl still swept
+    # Acrobot's own, wider epsilon grid for tsdl; its other DkNN series keep the profile's.
+    acro = plan(full, "acrobot")
+    assert sorted({e.cell.params["epsilon"] for e in acro if e.label == "tsdl"}) == [
+        0.104, 0.13, 0.1625, 0.208, 0.26]
+    assert {e.cell.params["epsilon"] for e in acro if e.label == "tsdl_normalized"} == {0.13}
     for domain, variants in [("cartpole", set()), ("catcher", set()),
                              ("acrobot", {"tsdl_normalized", "l2_normalized"}),
                              ("pendulum", {"tsdl_normalized", "l2_normalized", "tsdl_offset"}),
@@ -329,6 +334,8 @@ def test_profile_overrides_restrict_costly_series_and_config_keys_win(tmp_path):
     neural = [e.cell for e in plan(cfg, "acrobot") if e.label == "tsdl_neural"]
     assert {(c.n_episodes, c.seed, c.params["fit_seconds"]) for c in neural} == {(7, 0, 5.0)}
     assert {c.params["epsilon"] for c in neural} == {0.13, 0.26}
+    assert {e.cell.params["epsilon"] for e in plan(cfg, "acrobot") if e.label == "tsdl"} == {
+        0.13, 0.26}
     cfg.domain = "all"  # a series that some domains do not run may still get parameters
     offset = next(e.cell for e in plan(cfg, "pendulum") if e.label == "tsdl_offset")
     assert offset.params["reward_offset"] == pytest.approx(16.2736044)
@@ -339,6 +346,8 @@ def test_profile_overrides_restrict_costly_series_and_config_keys_win(tmp_path):
                 overrides=dict(cartpole=dict(ppo=Override(n_seeds=1))))
     with pytest.raises(ValueError, match="Override sizes"):
         Override(sizes=(0,))
+    with pytest.raises(ValueError, match=r"Override epsilon_factors .* got \(\)"):
+        Override(epsilon_factors=())
 
 
 def test_quick_profile_estimate_stays_under_20_minutes(tmp_path):

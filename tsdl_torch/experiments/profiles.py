@@ -75,6 +75,7 @@ class Override:
     sizes: Optional[tuple] = None    # training episodes per cell (None: the profile's)
     n_seeds: Optional[int] = None    # seeds (None: the profile's)
     params: dict = field(default_factory=dict)  # fixed parameters; a fixed one is not swept
+    epsilon_factors: Optional[tuple] = None  # its own epsilon grid (None: the profile's)
 
     def __post_init__(self):
         if self.sizes is not None and (not self.sizes or min(self.sizes) < 1):
@@ -82,6 +83,10 @@ class Override:
                              f"{self.sizes!r}")
         if self.n_seeds is not None and self.n_seeds < 1:
             raise ValueError(f"Override n_seeds must be >= 1; got {self.n_seeds!r}")
+        if self.epsilon_factors is not None and (not self.epsilon_factors
+                                                 or min(self.epsilon_factors) <= 0):
+            raise ValueError(f"Override epsilon_factors must be a non-empty list of numbers > 0; "
+                             f"got {self.epsilon_factors!r}")
 
 
 @dataclass(frozen=True)
@@ -170,7 +175,10 @@ PROFILES = {
         overrides=dict(
             cartpole=dict(tsdl_neural=Override(sizes=(100, 200), n_seeds=3,
                                                params=dict(_THESIS_EPS, fit_seconds=60.0))),
-            acrobot=dict(tsdl_neural=Override(sizes=(100,), n_seeds=3,
+            # Acrobot's best epsilon lay at the top of the 0.8-1.25 grid (at n = 100: -335,
+            # -270, -217), so its grid goes on to 2 x the thesis's value.
+            acrobot=dict(tsdl=Override(epsilon_factors=(0.8, 1.0, 1.25, 1.6, 2.0)),
+                         tsdl_neural=Override(sizes=(100,), n_seeds=3,
                                               params=dict(_THESIS_EPS, fit_seconds=60.0)),
                          **_variant_overrides("acrobot")),
             pendulum=_variant_overrides("pendulum"),

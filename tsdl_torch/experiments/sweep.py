@@ -58,7 +58,8 @@ def _grid(cfg, profile, domain, s):
     if cfg.ks:
         over.pop("k", None)
     fixed, grid = dict(s.fixed, **over), {}
-    factors = cfg.epsilon_factors or profile.epsilon_factors
+    factors = cfg.epsilon_factors or profile.override(domain, s.label).epsilon_factors \
+        or profile.epsilon_factors
     if "epsilon" in method.defaults and "epsilon" not in fixed and domain in THESIS_EPSILON:
         grid["epsilon"] = [round(THESIS_EPSILON[domain] * f, 6) for f in factors]
     if "k" in method.defaults and "k" not in fixed:
