@@ -57,9 +57,12 @@ def _figure(path, data, title, xlabel, ylabel, names, logx=False):
     for label, (xs, mean, std) in data.items():
         (line,) = ax.plot(xs, mean, marker="o", ms=3, label=names.get(label, label))
         ax.fill_between(xs, mean - std, mean + std, color=line.get_color(), alpha=0.2, lw=0)
+        if len(xs) == 1:  # a band of one point is invisible: draw its std as an error bar
+            ax.errorbar(xs, mean, yerr=std, color=line.get_color(), capsize=3, lw=1)
     if logx:
         ax.set_xscale("log")
-    ax.set(title=title, xlabel=xlabel, ylabel=ylabel)
+    ax.set(xlabel=xlabel, ylabel=ylabel)
+    ax.set_title(title, fontsize=10, wrap=True)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     with atomic_path(path) as tmp:
