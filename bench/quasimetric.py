@@ -1,6 +1,6 @@
 """Benchmark: the neural quasimetric on Acrobot (100 random episodes, about 50,000 states).
 
-    python bench/quasimetric.py [--minutes 10] [--heads iqe mrn mlp l2] [--dknn]
+    python bench/quasimetric.py [--minutes 10] [--heads iqe mrn mlp l2] [--dknn] [--plot PNG]
 
 1. Fits each head to the exact TSDL distances under the same time budget and prints a table of
    the held-out metrics on both splits (unseen pairs of training states; pairs with states of
@@ -91,6 +91,26 @@ def dknn_compare(env, n_episodes, epsilon, model_kw, train_kw, minutes, seeds, t
     return rows
 
 
+def plot_curves(results, path):
+    """Held-out median relative error and Spearman (pairs split) against training time."""
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(9, 3.6), layout="constrained")
+    ax1, ax2 = fig.subplots(1, 2)
+    for head, r in results["heads"].items():
+        t = [c["seconds"] / 60 for c in r["curve"]]
+        ax1.plot(t, [c["pairs/median_rel_error"] for c in r["curve"]], marker="o", label=head)
+        ax2.plot(t, [c["pairs/spearman"] for c in r["curve"]], marker="o", label=head)
+    ax1.axhline(0.10, color="k", ls="--", lw=0.8, label="goal")
+    ax2.axhline(0.95, color="k", ls="--", lw=0.8, label="goal")
+    ax1.set(xlabel="training minutes", ylabel="median relative error (held-out pairs)")
+    ax2.set(xlabel="training minutes", ylabel="Spearman (held-out pairs)")
+    for ax in (ax1, ax2):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.savefig(path, dpi=110)
+    print(f"written {path}")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--minutes", type=float, default=10.0, help="training budget per head")
@@ -101,8 +121,14 @@ def main():
     p.add_argument("--test-episodes", type=int, default=20)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default="bench/quasimetric_results.json")
+    p.add_argument("--plot", default="docs/quasimetric_curve.png",
+                   help="figure of the held-out error against training time")
+    p.add_argument("--replot", metavar="JSON", help="only redraw --plot from a results file")
     p.add_argument("train", nargs="*", metavar="key=value", help="TrainConfig overrides")
     a = p.parse_args()
+    if a.replot:
+        plot_curves(json.loads(Path(a.replot).read_text()), a.plot)
+        return
     warnings.simplefilter("ignore", RuntimeWarning)
     torch.set_num_threads(a.threads)
     import yaml
@@ -150,6 +176,8 @@ def main():
                                      a.seeds, a.test_episodes)}
     write_json(a.out, results)
     print(f"written {a.out}")
+    if a.plot:
+        plot_curves(results, a.plot)
 
 
 if __name__ == "__main__":

@@ -192,3 +192,15 @@ def test_resume_refuses_a_changed_training_config(tmp_path):
     with pytest.raises(ValueError, match=r"cannot resume .* differs in \['lr'\]"):
         QuasimetricDistance(1, latent_dim=16, hidden=16).fit(gd, batch, resume=True, lr=0.5,
                                                              **kw)
+
+
+def test_lr_schedule_spans_the_time_budget_when_it_comes_first():
+    from tsdl_torch.config import TrainConfig, make_config
+    from tsdl_torch.quasimetric.fit import lr_factor
+    by_steps = make_config(TrainConfig, dict(steps=1200, warmup=200))
+    timed = make_config(TrainConfig, dict(steps=1200, warmup=200, time_limit=100.0))
+    assert lr_factor(0, timed, 0.0) == pytest.approx(1 / 200)  # warm-up is in steps
+    assert lr_factor(700, by_steps, 99.0) == pytest.approx(0.525)  # halfway through the steps
+    assert lr_factor(300, timed, 50.0) == pytest.approx(0.525)  # halfway through the time
+    assert lr_factor(300, timed, 100.0) == pytest.approx(0.05)  # the budget is spent: the floor
+    assert lr_factor(1200, timed, 10.0) == pytest.approx(0.05)  # the steps end first

@@ -65,7 +65,8 @@ LOSSES = ("discounted", "mse", "log")
 class TrainConfig:
     """How a QuasimetricDistance is fitted to exact graph distances."""
 
-    steps: int = _f(4000, "optimisation steps (the learning-rate schedule spans them)", low=1)
+    steps: int = _f(4000, "optimisation steps (the learning-rate schedule spans them, or "
+                    "time_limit when that comes first)", low=1)
     time_limit: Optional[float] = _f(None, "stop after this many seconds of training", low=0,
                                      low_open=True)
     lr: float = _f(2e-3, "peak learning rate (AdamW)", low=0, low_open=True)

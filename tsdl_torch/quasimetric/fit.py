@@ -16,11 +16,16 @@ from ..distances import GraphDistance
 from .targets import PairData
 
 
-def lr_factor(step, cfg):
+def lr_factor(step, cfg, elapsed=0.0):
+    """Linear warm-up, then cosine decay to 1/20 over ``steps`` or, when ``time_limit`` comes
+    first, over the time budget (``elapsed`` seconds so far): a time-limited fit must still end
+    at a small learning rate, where a step-based schedule would stop it at its peak."""
     if step < cfg.warmup:
         return (step + 1) / cfg.warmup
-    t = min(1.0, (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup))
-    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * t))
+    t = (step - cfg.warmup) / max(1, cfg.steps - cfg.warmup)
+    if cfg.time_limit is not None:
+        t = max(t, elapsed / cfg.time_limit)
+    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
 
 
 def pair_loss(pred, true, cfg, d_hi):
@@ -72,7 +77,8 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
                     n_candidates=cfg.n_candidates)
     states = torch.as_tensor(graph_distance.graph.states_, dtype=torch.float32, device=device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg))
+    clock = [0.0]  # training seconds so far, read by the schedule
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg, clock[0]))
     ckpt = Path(run_dir) / "checkpoint.pt" if run_dir is not None else None
     history, best, start = [], math.inf, 0
     finite_all = data.local_d[np.isfinite(data.local_d)]
@@ -115,6 +121,7 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
+        clock[0] = time.perf_counter() - t0
         sched.step()
         step += 1
         bar.update(1)
