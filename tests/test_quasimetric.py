@@ -61,10 +61,16 @@ def test_heads_broadcast_over_leading_axes():
 def test_numba_iqe_matches_torch():
     m = QuasimetricDistance(3, latent_dim=32, component_size=8)
     X = np.random.default_rng(0).normal(size=(40, 3))
-    fast = m.pairwise(X, X[:25])  # CPU kernel
+    fast = m.pairwise(X, X[:25])  # CPU kernel (few pairs: the one-thread path)
     with torch.no_grad():
         t = torch.as_tensor(X, dtype=torch.float32)
         slow = m(t[:, None], t[None, :25]).double().numpy()
+    np.testing.assert_allclose(fast, slow, rtol=1e-4, atol=1e-5)
+    from tsdl_torch.quasimetric import _kernels
+    Y = np.random.default_rng(1).normal(size=(_kernels.SERIAL_PAIRS // 40 + 1, 3))
+    fast = m.pairwise(X, Y)  # above the threshold: the parallel matrix kernel
+    with torch.no_grad():
+        slow = m(t[:, None], torch.as_tensor(Y, dtype=torch.float32)[None]).double().numpy()
     np.testing.assert_allclose(fast, slow, rtol=1e-4, atol=1e-5)
 
 

@@ -52,13 +52,17 @@ def _iqe_pairs_serial(xs, xo, Y, q, t, n_comp, m, mix, use_max):
     return out
 
 
+#: Below this many pairs a call runs on one thread (see iqe_pairs).
+SERIAL_PAIRS = 20_000
+
+
 def iqe_pairs(xs, xo, Y, q, t, n_comp, m, mix, use_max):
     """d(X[q[p]], Y[t[p]]) for every pair p; ``xs``/``xo`` are the sorted query latents.
 
     Small batches (acting: one state, a pool of candidates) run on one thread: waking the thread
     pool costs more than the work, and much more when other processes hold the cores.
     """
-    kernel = _iqe_pairs_serial if len(q) < 20_000 else _iqe_pairs_parallel
+    kernel = _iqe_pairs_serial if len(q) < SERIAL_PAIRS else _iqe_pairs_parallel
     return kernel(xs, xo, Y, q, t, n_comp, m, mix, use_max)
 
 
@@ -71,19 +75,13 @@ def _iqe_matrix_parallel(xs, xo, Y, n_comp, m, mix, use_max):
     return out
 
 
-@njit(cache=True)
-def _iqe_matrix_serial(xs, xo, Y, n_comp, m, mix, use_max):
-    out = np.empty((xs.shape[0], Y.shape[0]), np.float64)
-    for i in range(xs.shape[0]):
-        for j in range(Y.shape[0]):
-            out[i, j] = _iqe_pair(xs[i], xo[i], Y[j], n_comp, m, mix, use_max)
-    return out
-
-
 def iqe_matrix(xs, xo, Y, n_comp, m, mix, use_max):
     """All distances from the sorted queries to the rows of Y: ``(len(xs), len(Y))``."""
-    kernel = _iqe_matrix_serial if len(xs) < 2 else _iqe_matrix_parallel
-    return kernel(xs, xo, Y, n_comp, m, mix, use_max)
+    n, k = len(xs), len(Y)
+    if n * k < SERIAL_PAIRS:  # small: the one-thread pair kernel on the listed pairs
+        q, t = np.repeat(np.arange(n), k), np.tile(np.arange(k), n)
+        return _iqe_pairs_serial(xs, xo, Y, q, t, n_comp, m, mix, use_max).reshape(n, k)
+    return _iqe_matrix_parallel(xs, xo, Y, n_comp, m, mix, use_max)
 
 
 def sort_components(X, m):
