@@ -29,11 +29,17 @@ from tsdl_torch.quasimetric import QuasimetricDistance
 METRICS = ["median_rel_error", "spearman", "knn_recall", "knn_recall_exhaustive", "mae"]
 
 
+def timed(train_kw):
+    """A time-budgeted fit: no step cap (the default 4,000 steps take about 4.5 minutes on 2
+    cores) unless ``steps=`` is given."""
+    return {"steps": 10**7, **train_kw}
+
+
 def fit_head(head, tr, gd, minutes, train_kw, model_kw, log):
     torch.manual_seed(0)
     model = QuasimetricDistance(tr.state_dim, head=head, **model_kw)
     t0 = time.perf_counter()
-    cfg = make_config(TrainConfig, dict(train_kw, time_limit=60.0 * minutes))
+    cfg = make_config(TrainConfig, dict(timed(train_kw), time_limit=60.0 * minutes))
     model.fit(gd, tr, cfg=cfg, progress=False)
     secs = time.perf_counter() - t0
     log.append(dict(head=head, seconds=secs, history=model.fit_history_))
@@ -66,7 +72,7 @@ def dknn_compare(env, n_episodes, epsilon, model_kw, train_kw, minutes, seeds, t
         gd = T.GraphDistance(T.TSDLGraph.build(tr, epsilon))
         torch.manual_seed(seed)
         q = QuasimetricDistance(tr.state_dim, **model_kw)
-        q.fit(gd, tr, cfg=make_config(TrainConfig, dict(train_kw, time_limit=60.0 * minutes,
+        q.fit(gd, tr, cfg=make_config(TrainConfig, dict(timed(train_kw), time_limit=60.0 * minutes,
                                                         seed=seed)), progress=False)
         out = {"seed": seed}
         for name, dist in (("exact", gd), ("neural", q)):

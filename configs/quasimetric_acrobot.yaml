@@ -9,7 +9,7 @@ latent_dim: 256
 hidden: 256
 n_layers: 3
 loss: log
-steps: 4000
+steps: 6000
 time_limit: 600
 eval_every: 500
 threads: 2

@@ -58,20 +58,51 @@ def test_heads_broadcast_over_leading_axes():
     assert "quasimetric=True" in repr(h) and "n_components=4" in repr(h)
 
 
+def torch_sort_distance(m, x, y):
+    """The model's IQE distance through torch's sort (the GPU path), as a reference."""
+    h = m.head
+    zx, zy = torch.broadcast_tensors(m.encode(x), m.encode(y))
+    shape = (*zx.shape[:-1], h.n_components, h.component_size)
+    return m.log_scale.exp() * h.reduce(interval_union_length(zx.reshape(shape), zy.reshape(shape)))
+
+
 def test_numba_iqe_matches_torch():
     m = QuasimetricDistance(3, latent_dim=32, component_size=8)
     X = np.random.default_rng(0).normal(size=(40, 3))
     fast = m.pairwise(X, X[:25])  # CPU kernel (few pairs: the one-thread path)
     with torch.no_grad():
         t = torch.as_tensor(X, dtype=torch.float32)
-        slow = m(t[:, None], t[None, :25]).double().numpy()
+        slow = torch_sort_distance(m, t[:, None], t[None, :25]).double().numpy()
+        np.testing.assert_allclose(m(t[:, None], t[None, :25]).numpy(), slow, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(fast, slow, rtol=1e-4, atol=1e-5)
     from tsdl_torch.quasimetric import _kernels
     Y = np.random.default_rng(1).normal(size=(_kernels.SERIAL_PAIRS // 40 + 1, 3))
     fast = m.pairwise(X, Y)  # above the threshold: the parallel matrix kernel
     with torch.no_grad():
-        slow = m(t[:, None], torch.as_tensor(Y, dtype=torch.float32)[None]).double().numpy()
-    np.testing.assert_allclose(fast, slow, rtol=1e-4, atol=1e-5)
+        slow = torch_sort_distance(m, t[:, None], torch.as_tensor(Y, dtype=torch.float32)[None])
+    np.testing.assert_allclose(fast, slow.double().numpy(), rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_cpu_training_kernel_gives_torchs_values_and_gradients(dtype):
+    """The CPU autograd kernel of the IQE components against torch's sort."""
+    from tsdl_torch.quasimetric.heads import iqe_components
+    g = torch.Generator().manual_seed(3)
+    x = torch.randn(60, 24, generator=g, dtype=dtype)
+    y = torch.randn(60, 24, generator=g, dtype=dtype)
+    y[:5] = x[:5]  # d(x, x): every interval empty
+    y[5:10, :8] = x[5:10, :8] + 1  # equal starts and ends
+    w = torch.randn(60, 3, generator=g, dtype=dtype)
+    grads = []
+    for f in (lambda a, b: iqe_components(a, b, 8),
+              lambda a, b: interval_union_length(a.reshape(60, 3, 8), b.reshape(60, 3, 8))):
+        a, b = x.clone().requires_grad_(), y.clone().requires_grad_()
+        c = f(a, b)
+        (c * w).sum().backward()
+        grads.append((c.detach(), a.grad, b.grad))
+    for got, want in zip(*grads):
+        torch.testing.assert_close(got, want)
+    assert torch.all(grads[0][0][:5] == 0)
 
 
 def one_way_chain(n=30):
@@ -152,8 +183,29 @@ def test_pool_search_agrees_with_exhaustive_on_a_small_problem():
     np.testing.assert_allclose(np.sort(P, 1)[:, :5], d_ex, rtol=1e-6)
     np.testing.assert_allclose(P[np.arange(30)[:, None], i_pool], d_pool, rtol=1e-6)
     assert (d_pool >= d_ex - 1e-9).all()  # the pool can only miss, never beat, the exact top-k
+    recall = np.mean([len(set(a) & set(b)) / 5 for a, b in zip(i_pool, i_ex)])
+    assert recall >= 0.95  # the issue's target, on 64 latent-nearest candidates of 400
     d, i = m.index(targets[:3]).query(queries[:2], 5)  # fewer targets than k: padded
     assert (i[:, 3:] == -1).all() and np.isinf(d[:, 3:]).all()
+
+
+def test_pool_candidates_are_the_latent_nearest_on_the_kept_axes():
+    torch.manual_seed(0)
+    m = QuasimetricDistance(2, latent_dim=32, hidden=32, pool=16, exhaustive_targets=0)
+    with torch.no_grad():  # latents confined to a 3-dimensional affine subspace
+        last = m.encoder[-1]
+        last.weight.copy_(torch.randn(32, 3) @ torch.randn(3, last.in_features))
+    rng = np.random.default_rng(1)
+    targets, queries = rng.uniform(-1, 1, (500, 2)), rng.uniform(-1, 1, (40, 2))
+    idx = m.index(targets)
+    assert idx._axes.shape[1] <= 3
+    Z, ZQ = m.latents(targets), m.latents(queries)
+    full = ((ZQ[:, None] - Z[None]) ** 2).sum(-1)
+    got = idx.candidates(ZQ, 16)
+    kth = np.sort(full, 1)[:, 15]
+    # the 16 latent-nearest targets, up to float32 rounding at the boundary
+    assert (np.take_along_axis(full, got, 1).max(1) <= kth * (1 + 1e-4) + 1e-9).all()
+    assert all(len(set(r)) == 16 for r in got)
 
 
 def test_dknn_takes_the_neural_distance_unchanged():
@@ -180,7 +232,7 @@ def test_training_script_end_to_end(tmp_path):
     scalars = set(acc.Tags()["scalars"])
     assert {"loss/train", "loss/val", "lr", "pairs/median_rel_error", "pairs/spearman",
             "pairs/knn_recall", "trajectories/spearman", "eval/triangle_violations",
-            "eval/asymmetry_error"} <= scalars
+            "eval/asymmetry_error", "seen/median_rel_error"} <= scalars
     assert {"pairs/predicted", "pairs/true"} <= set(acc.Tags()["histograms"])
     assert "distance_field" in acc.Tags()["images"]
     model = T.load(run / "model.pt")

@@ -1,8 +1,9 @@
-"""CPU kernels (numba) that evaluate an IQE head on many pairs without autograd.
+"""CPU kernels (numba) for the IQE head: inference on many pairs, and training with a gradient.
 
-Each query's coordinates are sorted once per component (``order``), so a pair costs one pass over
-the latent: the union of the intervals ``[x_j, max(x_j, y_j)]`` is accumulated in order of the
-starts ``x_j``, keeping the running maximal end.
+Inference: each query's coordinates are sorted once per component (``order``), so a pair costs
+one pass over the latent: the union of the intervals ``[x_j, max(x_j, y_j)]`` is accumulated in
+order of the starts ``x_j``, keeping the running maximal end. Training: one pass per pair gives
+the component lengths and the +-1 pattern of their gradient (see ``iqe_components_grad``).
 """
 from __future__ import annotations
 
@@ -91,3 +92,61 @@ def sort_components(X, m):
     order = np.argsort(Z, axis=-1, kind="stable")
     return (np.take_along_axis(Z, order, -1).reshape(n, dim).astype(np.float64),
             order.reshape(n, dim).astype(np.int64))
+
+
+# -- training: IQE components with their gradient ---------------------------------------------------
+@njit(parallel=True, cache=True)
+def _iqe_components_grad(X, Y, m, comps, sx, sy):
+    """Component lengths of each pair (rows of X and Y) and the sign pattern of their gradient.
+
+    The union of the intervals of a component is a set of disjoint merged groups; a group's length
+    is its largest end (some y_j) minus its first start (some x_i), so d length / d y_j = +1 and
+    d length / d x_i = -1 for those two coordinates of every group of positive length, 0 elsewhere.
+    """
+    n_pairs, dim = X.shape
+    n_comp = dim // m
+    for p in prange(n_pairs):
+        order = np.empty(m, np.int64)
+        for c in range(n_comp):
+            base = c * m
+            for j in range(m):  # insertion sort of the starts (m is small)
+                v = X[p, base + j]
+                i = j
+                while i > 0 and X[p, base + order[i - 1]] > v:
+                    order[i] = order[i - 1]
+                    i -= 1
+                order[i] = j
+            length = 0.0
+            g_start = -1
+            g_end = -1
+            lo = 0.0
+            hi = 0.0
+            for r in range(m):
+                j = base + order[r]
+                s = X[p, j]
+                e = Y[p, j]
+                if e < s:
+                    e = s
+                if g_start < 0 or s > hi:  # a gap: close the open group, start a new one
+                    if g_start >= 0 and hi > lo:
+                        length += hi - lo
+                        sx[p, g_start] = -1
+                        sy[p, g_end] = 1
+                    g_start, g_end, lo, hi = j, j, s, e
+                elif e > hi:
+                    g_end, hi = j, e
+            if g_start >= 0 and hi > lo:
+                length += hi - lo
+                sx[p, g_start] = -1
+                sy[p, g_end] = 1
+            comps[p, c] = length
+
+
+def iqe_components_grad(X, Y, m):
+    """(components ``(P, dim // m)``, d/dX sign ``(P, dim)``, d/dY sign ``(P, dim)``) of the pairs."""
+    n, dim = X.shape
+    comps = np.empty((n, dim // m), X.dtype)
+    sx = np.zeros((n, dim), np.int8)
+    sy = np.zeros((n, dim), np.int8)
+    _iqe_components_grad(X, Y, m, comps, sx, sy)
+    return comps, sx, sy

@@ -174,20 +174,28 @@ def _init_scale(model, data, rng, states, cfg):
 
 
 def _step(model, data, rng, states, cfg, d_hi, device):
+    per = 16  # pairs per source of the local and candidate batches
     s, t, d = data.global_batch(rng, cfg.global_sources, cfg.global_dests)
-    # encode each state once: the global pairs are a sources x destinations grid
-    zs, zt = model.encode(states[s]), model.encode(states[t])
-    pred = model.latent_distance(zs[:, None], zt[None])
-    loss = pair_loss(pred, torch.as_tensor(d, dtype=torch.float32, device=device), cfg, d_hi).mean()
     parts = []
     if cfg.local_pairs:
-        parts.append(data.local_batch(rng, cfg.local_pairs))
+        parts.append(data.local_batch(rng, max(1, cfg.local_pairs // per), per))
     if cfg.candidate_pairs:
-        per = 16
         parts.append(data.candidate_batch(rng, max(1, cfg.candidate_pairs // per), per))
-    for ls, lt, ld in parts:
-        if len(ls):
-            pl = model(states[ls], states[lt])
+    # encode each state of the step once (the encoder is half of a step's time); the global
+    # pairs are a sources x destinations grid
+    nodes, inv = np.unique(np.concatenate([s, t] + [a for ls, lt, _ in parts for a in (ls, lt)]),
+                           return_inverse=True)
+    z = model.encode(states[torch.as_tensor(nodes, device=device)])
+    inv = torch.as_tensor(inv, device=device)
+    at, pos = [], 0
+    for n in [len(s), len(t)] + [len(ls) for ls, _, _ in parts for _ in (0, 1)]:
+        at.append(z[inv[pos:pos + n]])
+        pos += n
+    pred = model.latent_distance(at[0][:, None], at[1][None])
+    loss = pair_loss(pred, torch.as_tensor(d, dtype=torch.float32, device=device), cfg, d_hi).mean()
+    for i, (_, _, ld) in enumerate(parts):
+        if len(ld):
+            pl = model.latent_distance(at[2 + 2 * i], at[3 + 2 * i])
             loss = loss + cfg.local_weight * pair_loss(
                 pl, torch.as_tensor(ld, dtype=torch.float32, device=device), cfg, d_hi).mean()
     return loss
@@ -215,6 +223,17 @@ def evaluate_model(model, data, cfg, d_hi):
         out[f"{name}/knn_recall"], out[f"{name}/knn_recall_exhaustive"] = _knn_recall(
             model, Z, data, name)
     out["loss/val"] = out["pairs/loss"]
+    # the same error on rows the fit trains on (random destinations): near the held-out error
+    # the fit is underfitting, far below it overfitting its sources
+    rng = np.random.default_rng(0)
+    r = rng.integers(len(data.pool_src), size=min(64, len(data.pool_src)))
+    c = rng.integers(len(data.train_nodes), size=min(256, len(data.train_nodes)))
+    true = data.pool_rows[np.ix_(r, c)].ravel().astype(np.float64)
+    pred = model.latent_pairs(Z, Z, np.repeat(data.pool_src[r], len(c)),
+                              np.tile(data.train_nodes[c], len(r)))
+    pos = np.isfinite(true) & (true > 0)
+    if pos.any():
+        out["seen/median_rel_error"] = float(np.median(np.abs(pred[pos] - true[pos]) / true[pos]))
     # triangle inequality on random triples, asymmetry error among the validation sources
     rng = np.random.default_rng(0)
     x, y, z = (rng.integers(len(Z), size=2000) for _ in range(3))

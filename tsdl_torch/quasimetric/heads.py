@@ -62,6 +62,40 @@ def interval_union_length(x, y):
     return torch.relu(end - torch.maximum(xs, prev_end)).sum(-1)
 
 
+class _IQEComponentsCPU(torch.autograd.Function):
+    """IQE component lengths through the numba kernel, with its sparse +-1 gradient: on the CPU
+    2.7x faster than sorting every pair with torch, which was half of a training step."""
+
+    @staticmethod
+    def forward(ctx, x, y, m):
+        from . import _kernels
+        comps, sx, sy = _kernels.iqe_components_grad(x.detach().numpy(), y.detach().numpy(), m)
+        ctx.save_for_backward(torch.from_numpy(sx), torch.from_numpy(sy))
+        ctx.m = m
+        return torch.from_numpy(comps)
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad):
+        sx, sy = ctx.saved_tensors
+        n, dim = sx.shape
+        g = grad[:, :, None]  # each component's gradient on its m coordinates
+        return ((g * sx.view(n, -1, ctx.m)).view(n, dim), (g * sy.view(n, -1, ctx.m)).view(n, dim),
+                None)
+
+
+def iqe_components(x, y, m):
+    """Component lengths of IQE: ``(..., dim)`` x2 -> ``(..., dim // m)``; the CPU kernel for
+    float CPU tensors, torch's sort elsewhere (the GPU)."""
+    if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64) and y.dtype == x.dtype:
+        lead = x.shape[:-1]
+        flat = (-1, x.shape[-1])
+        c = _IQEComponentsCPU.apply(x.reshape(flat).contiguous(), y.reshape(flat).contiguous(), m)
+        return c.reshape(*lead, x.shape[-1] // m)
+    shape = (*x.shape[:-1], x.shape[-1] // m, m)
+    return interval_union_length(x.reshape(shape), y.reshape(shape))
+
+
 class IQE(Head):
     """Interval quasimetric embedding (Wang & Isola, 2022).
 
@@ -89,11 +123,13 @@ class IQE(Head):
             self.mix_logit = nn.Parameter(torch.zeros(()))
 
     def components(self, x, y):
-        shape = (*x.shape[:-1], self.n_components, self.component_size)
-        return interval_union_length(x.reshape(shape), y.reshape(shape))
+        return iqe_components(x, y, self.component_size)
 
     def _distance(self, x, y):
-        c = self.components(x, y)
+        return self.reduce(self.components(x, y))
+
+    def reduce(self, c):
+        """Components ``(..., n_components)`` -> distances ``(...)``."""
         if self.reduction == "sum":
             return c.sum(-1)
         a = torch.sigmoid(self.mix_logit)

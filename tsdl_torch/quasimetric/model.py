@@ -5,7 +5,6 @@ import numbers
 
 import numpy as np
 import torch
-from scipy.spatial import cKDTree
 from torch import nn
 
 from .._checks import check_choice, check_scalar
@@ -27,12 +26,12 @@ class QuasimetricDistance(nn.Module, Distance):
     state, without a graph.
 
     k-nearest queries (``index(targets).query(X, k)``) re-rank a candidate pool: the ``pool``
-    targets nearest to the query in standardised state space (a KD-tree), which is where a
-    transition-count neighbour lies, since every path of d transitions covers at most d times the
-    longest transition in L2. ``index(targets, search="exhaustive")`` (and, by default, a small
-    target set of at most ``exhaustive_targets`` states) evaluates the head on every pair
-    instead: the reference the pool is measured against. On the CPU the IQE head runs through a compiled kernel that sorts each
-    query's coordinates once.
+    targets nearest to the query's latent in L2 (found exactly by matrix products), since the
+    quasimetric heads are bounded above by a multiple of the latent distance.
+    ``index(targets, search="exhaustive")`` (and, by default, a small target set of at most
+    ``exhaustive_targets`` states) evaluates the head on every pair instead: the reference the
+    pool is measured against. On the CPU the IQE head runs through compiled kernels (numba),
+    for inference and, with its gradient, for training.
 
     Parameters
     ----------
@@ -205,16 +204,43 @@ def load(path, device=None):
 
 
 class _LatentIndex(NeighborIndex):
-    """Targets encoded once; queries re-rank a state-space candidate pool (or go exhaustive)."""
+    """Targets encoded once; queries re-rank a latent-space candidate pool (or go exhaustive)."""
 
     def __init__(self, model, targets, search):
         self.model = model
         self.n_targets = len(targets)
         self.search = search
         self.latents_ = model.latents(targets)
-        std = model.state_std.double().cpu().numpy()
-        self._std = std
-        self.tree_ = cKDTree(targets / std)
+        # the candidate space: the principal axes of the target latents that hold all but 1e-4
+        # of their variance (a trained encoder's latents are nearly flat: 16 of 256 axes on
+        # Acrobot), so a query reads a few MB instead of the whole latent table
+        self._mean = self.latents_.mean(0) if len(targets) else np.zeros(self.latents_.shape[1])
+        centred = self.latents_ - self._mean
+        w, V = np.linalg.eigh(centred.T @ centred)
+        w, V = w[::-1], V[:, ::-1]
+        total = w.sum()
+        r = int(np.searchsorted(np.cumsum(w) / total, 1 - 1e-4) + 1) if total > 0 else 1
+        self._axes = np.ascontiguousarray(V[:, :min(r, len(w))])
+        self._z = torch.as_tensor(centred @ self._axes, dtype=torch.float32, device=model.device)
+        self._z_sq = (self._z * self._z).sum(1)
+
+    def candidates(self, ZX, c, chunk_entries=1 << 24):
+        """The ``c`` targets nearest to each query latent in L2 (on the principal axes of the
+        target latents): ``(len(ZX), c)`` target ids.
+
+        IQE and MRN are bounded above by a multiple of the latent L1 (and so L2) distance, and
+        a trained encoder places a state's nearest targets among its latent L2 neighbours; one
+        matrix product per chunk of queries finds those, on the model's device.
+        """
+        rows = max(1, chunk_entries // max(1, self.n_targets))
+        P = (ZX - self._mean) @ self._axes
+        out = []
+        for s in range(0, len(ZX), rows):
+            q = torch.as_tensor(P[s:s + rows], dtype=torch.float32, device=self._z.device)
+            # |q|^2 is the same along a row and does not change the ranking
+            d2 = self._z_sq[None] - 2.0 * (q @ self._z.T)
+            out.append(torch.topk(d2, c, dim=1, largest=False, sorted=False).indices.cpu().numpy())
+        return np.concatenate(out).astype(np.int64) if out else np.empty((0, c), np.int64)
 
     def query(self, X, k):
         _check_k(k)
@@ -233,8 +259,7 @@ class _LatentIndex(NeighborIndex):
                 d[s:s + rows], i[s:s + rows] = _topk(D, kk)
         else:
             c = min(max(self.model.config["pool"], kk), m)
-            _, cand = self.tree_.query(X / self._std, k=c)
-            cand = cand.reshape(n, c)
+            cand = self.candidates(ZX, c)
             q = np.repeat(np.arange(n), c)
             D = self.model.latent_pairs(ZX, self.latents_, q, cand.ravel()).reshape(n, c)
             dd, jj = _topk(D, kk)

@@ -4,8 +4,8 @@
   nodes under the graph distance), computed once with the search kernel.
 * Global pairs: full Dijkstra rows from a pool of random training sources, refreshed during
   training, paired with uniformly drawn training destinations.
-* Candidate pairs: the same rows paired with each source's nearest states in scaled state space,
-  which are what a pool search re-ranks: near in L2, sometimes far in transitions.
+* Candidate pairs: the same rows paired with each source's nearest states in scaled state space:
+  near in L2, sometimes far in transitions, the pairs a k-nearest ranking must tell apart.
 * Unreachable pairs (distance ``inf``) are kept and counted; each loss says how it treats them.
 
 Two held-out splits measure generalisation: unseen pairs of training states (sources never used
@@ -102,7 +102,7 @@ class PairData:
 
     def candidates_for(self, sources):
         """Columns (into ``train_nodes``) of each source's nearest states in scaled state space:
-        the candidates a pool search re-ranks, near in L2 and possibly far in transitions."""
+        near in L2 and possibly far in transitions."""
         if self._tree is None:
             from scipy.spatial import cKDTree
             z = self.gd.graph.states_[self.train_nodes]
@@ -127,9 +127,11 @@ class PairData:
         c = rng.integers(len(self.train_nodes), size=n_dst)
         return self.pool_src[r], self.train_nodes[c], self.pool_rows[np.ix_(r, c)].astype(np.float64)
 
-    def local_batch(self, rng, n):
-        rows = rng.integers(len(self.train_src), size=n)
-        cols = rng.integers(self.local_j.shape[1], size=n)
+    def local_batch(self, rng, n_src, n_per):
+        """``n_per`` neighbours of each of ``n_src`` random sources (grouped, so that a step
+        encodes each source once)."""
+        rows = np.repeat(rng.integers(len(self.train_src), size=n_src), n_per)
+        cols = rng.integers(self.local_j.shape[1], size=n_src * n_per)
         ok = self.local_ok[rows, cols]
         rows, cols = rows[ok], cols[ok]
         return self.train_src[rows], self.local_j[rows, cols], self.local_d[rows, cols]
