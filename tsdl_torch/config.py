@@ -102,7 +102,7 @@ class TrainConfig:
     eval_k: int = _f(5, "k of the k-nearest recall", low=1)
     checkpoint_every: int = _f(500, "steps between resumable checkpoints (with a run folder)",
                                low=1)
-    threads: int = _f(0, "torch threads (0: torch's default)", low=0)
+    threads: int = _f(0, "torch and numba threads (0: their defaults)", low=0)
     seed: int = _f(0, "seed of the splits and the pair sampling", low=0)
 
 

@@ -67,8 +67,10 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
         cfg = make_config(TrainConfig, options)
     elif options:
         cfg = make_config(TrainConfig, {**dataclasses.asdict(cfg), **options})
-    if cfg.threads:
+    if cfg.threads:  # torch's threads and the IQE kernels' (numba) alike
+        import numba
         torch.set_num_threads(cfg.threads)
+        numba.set_num_threads(min(cfg.threads, numba.config.NUMBA_NUM_THREADS))
     device = model.device
     rng = np.random.default_rng(cfg.seed)
     data = PairData(graph_distance, transitions, rng, holdout=cfg.holdout if cfg.evaluate else 0.0,
