@@ -122,14 +122,18 @@ def test_sigkill_midway_loses_only_running_cells(tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     cells = tmp_path / "results" / "cartpole" / "cells"
+
+    def finished():  # pathlib's glob also matches the writer's hidden temporary files
+        return [p for p in cells.glob("*.json") if not p.name.startswith(".")]
+
     deadline = time.monotonic() + 45
-    while not (cells.exists() and list(cells.glob("*.json"))):
+    while not (cells.exists() and finished()):
         assert proc.poll() is None, proc.stderr.read().decode()
         assert time.monotonic() < deadline, "no cell finished in time"
         time.sleep(0.05)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
-    done = list(cells.glob("*.json"))
+    done = finished()
     assert 1 <= len(done) < 6
     for p in done:
         json.loads(p.read_text())  # whole files only (atomic writes)
