@@ -25,13 +25,14 @@ import tsdl_torch as T
 from tsdl_torch._io import write_json
 from tsdl_torch.config import TrainConfig, make_config
 from tsdl_torch.quasimetric import QuasimetricDistance
+from tsdl_torch.quasimetric.fit import median_rel_error
 
 METRICS = ["median_rel_error", "spearman", "knn_recall", "knn_recall_exhaustive", "mae"]
 
 
 def timed(train_kw):
-    """A time-budgeted fit: no step cap (the default 4,000 steps take about 4.5 minutes on 2
-    cores) unless ``steps=`` is given."""
+    """A time-budgeted fit: no step cap unless ``steps=`` is given (the default 4,000 steps
+    would end a 10-minute Acrobot fit after about 6.5 minutes: 98 ms a step with evaluations)."""
     return {"steps": 10**7, **train_kw}
 
 
@@ -60,7 +61,7 @@ def landmark_baseline(gd, tr, data):
         pred[rows] = gd2.pairwise(states[[u]], dst[rows])[0]
     fin = np.isfinite(true) & np.isfinite(pred) & (true > 0)
     from scipy.stats import spearmanr
-    return dict(median_rel_error=float(np.median(np.abs(pred[fin] - true[fin]) / true[fin])),
+    return dict(median_rel_error=median_rel_error(pred[fin], true[fin]),
                 spearman=float(spearmanr(pred[fin], true[fin]).statistic),
                 finite_fraction=float(np.isfinite(pred[np.isfinite(true)]).mean()))
 

@@ -176,31 +176,34 @@ def _init_scale(model, data, rng, states, cfg):
 
 
 def _step(model, data, rng, states, cfg, d_hi, device):
-    per = 16  # pairs per source of the local and candidate batches
     s, t, d = data.global_batch(rng, cfg.global_sources, cfg.global_dests)
-    parts = []
+    parts = []  # local and candidate pairs, grouped up to 16 per source
     if cfg.local_pairs:
-        parts.append(data.local_batch(rng, max(1, cfg.local_pairs // per), per))
+        per = min(16, cfg.local_pairs)
+        parts.append(data.local_batch(rng, cfg.local_pairs // per, per))
     if cfg.candidate_pairs:
-        parts.append(data.candidate_batch(rng, max(1, cfg.candidate_pairs // per), per))
-    # encode each state of the step once (the encoder is half of a step's time); the global
-    # pairs are a sources x destinations grid
-    nodes, inv = np.unique(np.concatenate([s, t] + [a for ls, lt, _ in parts for a in (ls, lt)]),
-                           return_inverse=True)
+        per = min(16, cfg.candidate_pairs)
+        parts.append(data.candidate_batch(rng, cfg.candidate_pairs // per, per))
+    # encode each state of the step once (the encoder is half of a step's time)
+    index_sets = [s, t] + [a for ls, lt, _ in parts for a in (ls, lt)]
+    nodes, inv = np.unique(np.concatenate(index_sets), return_inverse=True)
     z = model.encode(states[torch.as_tensor(nodes, device=device)])
-    inv = torch.as_tensor(inv, device=device)
-    at, pos = [], 0
-    for n in [len(s), len(t)] + [len(ls) for ls, _, _ in parts for _ in (0, 1)]:
-        at.append(z[inv[pos:pos + n]])
-        pos += n
-    pred = model.latent_distance(at[0][:, None], at[1][None])
+    zs, zt, *zparts = z[torch.as_tensor(inv, device=device)].split([len(a) for a in index_sets])
+    # the global pairs are a sources x destinations grid
+    pred = model.latent_distance(zs[:, None], zt[None])
     loss = pair_loss(pred, torch.as_tensor(d, dtype=torch.float32, device=device), cfg, d_hi).mean()
-    for i, (_, _, ld) in enumerate(parts):
+    for (_, _, ld), za, zb in zip(parts, zparts[::2], zparts[1::2]):
         if len(ld):
-            pl = model.latent_distance(at[2 + 2 * i], at[3 + 2 * i])
             loss = loss + cfg.local_weight * pair_loss(
-                pl, torch.as_tensor(ld, dtype=torch.float32, device=device), cfg, d_hi).mean()
+                model.latent_distance(za, zb), torch.as_tensor(ld, dtype=torch.float32,
+                                                               device=device), cfg, d_hi).mean()
     return loss
+
+
+def median_rel_error(pred, true):
+    """Median of |pred - true| / true over the pairs with a finite, positive true distance."""
+    pos = np.isfinite(true) & (true > 0)
+    return float(np.median(np.abs(pred[pos] - true[pos]) / true[pos])) if pos.any() else np.nan
 
 
 @torch.no_grad()
@@ -214,10 +217,9 @@ def evaluate_model(model, data, cfg, d_hi):
         true = sp["d"]
         loss = pair_loss(torch.as_tensor(pred), torch.as_tensor(true), cfg, d_hi).mean().item()
         fin = np.isfinite(true)
-        pos = fin & (true > 0)
         out[f"{name}/loss"] = loss
         out[f"{name}/mae"] = float(np.abs(pred[fin] - true[fin]).mean()) if fin.any() else np.nan
-        out[f"{name}/median_rel_error"] = float(np.median(np.abs(pred[pos] - true[pos]) / true[pos]))
+        out[f"{name}/median_rel_error"] = median_rel_error(pred, true)
         out[f"{name}/spearman"] = float(spearmanr(pred[fin], true[fin]).statistic)
         out[f"{name}/unreachable"] = int((~fin).sum())
         if (~fin).any():
@@ -230,14 +232,10 @@ def evaluate_model(model, data, cfg, d_hi):
     rng = np.random.default_rng(0)
     r = rng.integers(len(data.pool_src), size=min(64, len(data.pool_src)))
     c = rng.integers(len(data.train_nodes), size=min(256, len(data.train_nodes)))
-    true = data.pool_rows[np.ix_(r, c)].ravel().astype(np.float64)
-    pred = model.latent_pairs(Z, Z, np.repeat(data.pool_src[r], len(c)),
-                              np.tile(data.train_nodes[c], len(r)))
-    pos = np.isfinite(true) & (true > 0)
-    if pos.any():
-        out["seen/median_rel_error"] = float(np.median(np.abs(pred[pos] - true[pos]) / true[pos]))
+    out["seen/median_rel_error"] = median_rel_error(
+        model.latent_pairwise(Z[data.pool_src[r]], Z[data.train_nodes[c]]),
+        data.pool_rows[np.ix_(r, c)].astype(np.float64))
     # triangle inequality on random triples, asymmetry error among the validation sources
-    rng = np.random.default_rng(0)
     x, y, z = (rng.integers(len(Z), size=2000) for _ in range(3))
     dxy, dyz, dxz = (model.latent_pairs(Z, Z, a, b) for a, b in ((x, y), (y, z), (x, z)))
     out["triangle_violations"] = float((dxz > dxy + dyz + 1e-4 * (1 + dxz)).mean())

@@ -212,7 +212,7 @@ class _LatentIndex(NeighborIndex):
         self.search = search
         self.latents_ = model.latents(targets)
         # the candidate space: the principal axes of the target latents that hold all but 1e-4
-        # of their variance (a trained encoder's latents are nearly flat: 16 of 256 axes on
+        # of their variance (a trained encoder's latents are nearly flat: 41 of 256 axes on
         # Acrobot), so a query reads a few MB instead of the whole latent table
         self._mean = self.latents_.mean(0) if len(targets) else np.zeros(self.latents_.shape[1])
         centred = self.latents_ - self._mean

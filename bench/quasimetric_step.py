@@ -1,0 +1,85 @@
+"""Benchmark: the cost of one training step of the neural quasimetric on the CPU.
+
+    python bench/quasimetric_step.py [--threads 2] [--repeat 10]
+
+1. The IQE components of 8,192 pairs of 256-wide latents (32 components of 8), forward and
+   backward: the numba training kernel against torch's sort (the GPU path).
+2. A whole training step (forward and backward of the default batch: 4,096 global, 2,048 local
+   and 2,048 candidate pairs) on Acrobot with 100 random episodes, with the kernel and with
+   torch's sort in its place.
+"""
+import argparse
+import importlib
+import time
+import warnings
+
+import numpy as np
+import torch
+
+import tsdl_torch as T
+from tsdl_torch.config import TrainConfig
+from tsdl_torch.quasimetric import QuasimetricDistance, heads
+from tsdl_torch.quasimetric.targets import PairData
+
+fit_module = importlib.import_module("tsdl_torch.quasimetric.fit")
+
+
+def ms(f, repeat):
+    f()  # compile / warm up
+    t0 = time.perf_counter()
+    for _ in range(repeat):
+        f()
+    return 1000 * (time.perf_counter() - t0) / repeat
+
+
+def torch_sort(x, y, m):
+    shape = (*x.shape[:-1], x.shape[-1] // m, m)
+    return heads.interval_union_length(x.reshape(shape), y.reshape(shape))
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--repeat", type=int, default=10)
+    a = p.parse_args()
+    warnings.simplefilter("ignore", RuntimeWarning)
+    torch.set_num_threads(a.threads)
+    import numba
+    numba.set_num_threads(min(a.threads, numba.config.NUMBA_NUM_THREADS))
+
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(8192, 256, generator=g, requires_grad=True)
+    y = torch.randn(8192, 256, generator=g, requires_grad=True)
+    for name, f in (("training kernel", heads.iqe_components), ("torch sort", torch_sort)):
+        print(f"IQE components, 8192 pairs, forward + backward, {name}: "
+              f"{ms(lambda: f(x, y, 8).sum().backward(), a.repeat):.1f} ms", flush=True)
+
+    tr = T.collect("tsdl/Acrobot-v1", 100, 0)
+    gd = T.GraphDistance(T.TSDLGraph.build(tr, 0.13))
+    cfg = TrainConfig()
+    rng = np.random.default_rng(0)
+    data = PairData(gd, tr, rng, holdout=0.1, k_local=cfg.k_local, evaluate=False,
+                    eval_sources=cfg.eval_sources, eval_dests=cfg.eval_dests,
+                    eval_k=cfg.eval_k, n_candidates=cfg.n_candidates)
+    data.refresh_pool(rng, cfg.source_pool)
+    torch.manual_seed(0)
+    model = QuasimetricDistance(tr.state_dim)
+    model.set_normalization(gd.graph.states_)
+    states = torch.as_tensor(gd.graph.states_, dtype=torch.float32)
+
+    def step():
+        model.zero_grad()
+        fit_module._step(model, data, rng, states, cfg, 100.0, "cpu").backward()
+
+    print(f"Acrobot training step (8,192 pairs), training kernel: {ms(step, a.repeat):.1f} ms",
+          flush=True)
+    kernel = heads.iqe_components
+    heads.iqe_components = torch_sort  # IQE.components looks it up in the module
+    try:
+        print(f"Acrobot training step (8,192 pairs), torch sort: {ms(step, a.repeat):.1f} ms")
+    finally:
+        heads.iqe_components = kernel
+
+
+if __name__ == "__main__":
+    main()
