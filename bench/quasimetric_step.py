@@ -2,6 +2,8 @@
 
     python bench/quasimetric_step.py [--threads 2] [--repeat 10]
 
+0. Inference: the IQE distance per pair through the numba kernel (1,000 queries, each sorted
+   once, x 2,000 targets) and through torch's sort (50 of the queries).
 1. The IQE components of 8,192 pairs of 256-wide latents (32 components of 8), forward and
    backward: the numba training kernel against torch's sort (the GPU path).
 2. A whole training step (forward and backward of the default batch: 4,096 global, 2,048 local
@@ -18,7 +20,7 @@ import torch
 
 import tsdl_torch as T
 from tsdl_torch.config import TrainConfig
-from tsdl_torch.quasimetric import QuasimetricDistance, heads
+from tsdl_torch.quasimetric import QuasimetricDistance, _kernels, heads
 from tsdl_torch.quasimetric.targets import PairData
 
 fit_module = importlib.import_module("tsdl_torch.quasimetric.fit")
@@ -48,6 +50,16 @@ def main():
     numba.set_num_threads(min(a.threads, numba.config.NUMBA_NUM_THREADS))
 
     g = torch.Generator().manual_seed(0)
+    head = heads.IQE(256, 8)
+    zq, zt = torch.randn(1000, 256, generator=g), torch.randn(2000, 256, generator=g)
+    xs, xo = _kernels.sort_components(zq.double().numpy(), 8)
+    Y = zt.double().numpy()
+    kernel_ms = ms(lambda: _kernels.iqe_matrix(xs, xo, Y, 32, 8, 0.5, True), a.repeat)
+    with torch.no_grad():  # torch on the first 50 queries, 10 at a time (memory)
+        torch_ms = ms(lambda: [head.reduce(torch_sort(*torch.broadcast_tensors(
+            zq[i:i + 10, None], zt[None]), 8)) for i in range(0, 50, 10)], 2)
+    print(f"IQE inference, 1000 x 2000 pairs: kernel {1000 * kernel_ms / 2e6:.3f} us a pair; "
+          f"torch sort {1000 * torch_ms / 1e5:.3f} us a pair", flush=True)
     x = torch.randn(8192, 256, generator=g, requires_grad=True)
     y = torch.randn(8192, 256, generator=g, requires_grad=True)
     for name, f in (("training kernel", heads.iqe_components), ("torch sort", torch_sort)):

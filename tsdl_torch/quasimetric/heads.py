@@ -64,7 +64,7 @@ def interval_union_length(x, y):
 
 class _IQEComponentsCPU(torch.autograd.Function):
     """IQE component lengths through the numba kernel, with its sparse +-1 gradient: on the CPU
-    2.7x faster than sorting every pair with torch, which was half of a training step."""
+    about 3x faster than sorting every pair with torch (bench/quasimetric_step.py)."""
 
     @staticmethod
     def forward(ctx, x, y, m):
