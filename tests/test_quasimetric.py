@@ -250,6 +250,14 @@ def test_resume_refuses_a_changed_training_config(tmp_path):
     with pytest.raises(ValueError, match=r"cannot resume .* differs in \['lr'\]"):
         QuasimetricDistance(1, latent_dim=16, hidden=16).fit(gd, batch, resume=True, lr=0.5,
                                                              **kw)
+    # a checkpoint written before a training option existed resumes as if it had the default
+    from tsdl_torch.checkpoint import load_checkpoint, save_checkpoint
+    state = load_checkpoint(tmp_path / "checkpoint.pt", "QuasimetricTraining")
+    del state["config"]["reverse_pairs"]
+    payload = {k: v for k, v in state.items()
+               if k not in ("format", "format_version", "package_version", "kind")}
+    save_checkpoint(tmp_path / "checkpoint.pt", "QuasimetricTraining", payload)
+    QuasimetricDistance(1, latent_dim=16, hidden=16).fit(gd, batch, resume=True, **kw)
 
 
 def test_lr_schedule_spans_the_time_budget_when_it_comes_first():
@@ -262,3 +270,25 @@ def test_lr_schedule_spans_the_time_budget_when_it_comes_first():
     assert lr_factor(300, timed, 50.0) == pytest.approx(0.525)  # halfway through the time
     assert lr_factor(300, timed, 100.0) == pytest.approx(0.05)  # the budget is spent: the floor
     assert lr_factor(1200, timed, 10.0) == pytest.approx(0.05)  # the steps end first
+
+
+def test_reverse_pairs_are_distances_from_training_sources_to_the_pool():
+    from scipy.sparse.csgraph import dijkstra
+
+    from tsdl_torch.quasimetric.targets import PairData
+    batch = one_way_chain(40)
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    rng = np.random.default_rng(0)
+    data = PairData(gd, batch, rng, holdout=0.0, k_local=4, eval_sources=6, eval_dests=8,
+                    eval_k=2, reverse=True)
+    data.refresh_pool(rng, 8)
+    for refresh in (False, True):
+        if refresh:  # a partial refresh keeps destinations and columns in step
+            data.refresh_pool(rng, 8, 3)
+        s, t, d = data.reverse_batch(rng, 12, 5)
+        assert d.shape == (12, 5)
+        # validation sources never act as training sources, not even through the reverse rows
+        assert np.isin(s, data.train_src).all() and not np.isin(s, data.val_src).any()
+        D = dijkstra(gd.graph.adjacency_, directed=True, indices=s)[:, t]
+        np.testing.assert_allclose(d, D)
+        assert np.isinf(d).any() and np.isfinite(d).any()  # a one-way chain: both kinds

@@ -372,7 +372,7 @@ def _quasimetric(root, name, *extra):
     """Start the training script; its output goes to files (a full pipe would block it)."""
     cmd = [sys.executable, "-m", "train.quasimetric", *QM_ARGS, f"run_root={root}",
            f"run_name={name}", *extra]
-    log = root.parent / f"{name}{'-resume' if extra else ''}.log"
+    log = root.parent / f"{name}{'-resume' if 'resume=true' in extra else ''}.log"
     with open(log, "w") as fh:
         p = subprocess.Popen(cmd, cwd=ROOT, stdout=fh, stderr=subprocess.STDOUT)
     p.log = log
@@ -391,10 +391,11 @@ def _scalars(run, tag):
     return [(e.step, e.value) for e in acc.Scalars(tag)] if tag in acc.Tags()["scalars"] else []
 
 
-def test_sigkill_and_resume_ends_like_an_uninterrupted_run(tmp_path):
+@pytest.mark.parametrize("options", [[], ["reverse_pairs=true"]], ids=["default", "reverse"])
+def test_sigkill_and_resume_ends_like_an_uninterrupted_run(tmp_path, options):
     root = tmp_path / "runs"
     run = root / "x"
-    p = _quasimetric(root, "x")
+    p = _quasimetric(root, "x", *options)
     ckpt = run / "checkpoint.pt"
     killed_at = None
     deadline = time.time() + 120
@@ -423,9 +424,9 @@ def test_sigkill_and_resume_ends_like_an_uninterrupted_run(tmp_path):
     assert saved["config"] == train_cfg
     assert saved["job_config"] == resolved  # the whole job's resolved config, too
 
-    rc, err = _finish(_quasimetric(root, "x", "resume=true"))
+    rc, err = _finish(_quasimetric(root, "x", "resume=true", *options))
     assert rc == 0, err[-3000:]
-    rc, err = _finish(_quasimetric(root, "ref"))
+    rc, err = _finish(_quasimetric(root, "ref", *options))
     assert rc == 0, err[-3000:]
 
     a = json.loads((run / "metrics.json").read_text())["history"]

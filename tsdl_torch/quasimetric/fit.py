@@ -76,7 +76,7 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
     data = PairData(graph_distance, transitions, rng, holdout=cfg.holdout if cfg.evaluate else 0.0,
                     k_local=cfg.k_local, evaluate=cfg.evaluate,
                     eval_sources=cfg.eval_sources, eval_dests=cfg.eval_dests, eval_k=cfg.eval_k,
-                    n_candidates=cfg.n_candidates)
+                    n_candidates=cfg.n_candidates, reverse=cfg.reverse_pairs)
     states = torch.as_tensor(graph_distance.graph.states_, dtype=torch.float32, device=device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     clock = [0.0]  # training seconds so far, read by the schedule
@@ -87,7 +87,9 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
 
     if resume and ckpt is not None and ckpt.exists():
         state = load_checkpoint(ckpt, "QuasimetricTraining", map_location=device)
-        saved = {k: v for k, v in state["config"].items() if k != "threads"}
+        # a key added since the checkpoint was written counts as its default
+        saved = {**dataclasses.asdict(TrainConfig()), **state["config"]}
+        saved.pop("threads")
         now = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"}
         changed = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
         if changed:  # a resumed run must be the run that was killed
@@ -101,6 +103,9 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
         data.pool_src = np.asarray(state["pool_src"])
         data.pool_rows = data.rows_for(data.pool_src)
         data.pool_cand = data.candidates_for(data.pool_src)
+        if cfg.reverse_pairs:
+            data.pool_dst = np.asarray(state["pool_dst"])
+            data.pool_cols = data.cols_for(data.pool_dst)
         history, best, start = state["history"], state["best"], state["step"]
         d_hi = state["d_hi"]
     else:
@@ -153,7 +158,9 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
             save_checkpoint(ckpt, "QuasimetricTraining", dict(
                 model=model.state_dict(), optimizer=opt.state_dict(),
                 scheduler=sched.state_dict(), rng=rng.bit_generator.state,
-                pool_src=data.pool_src.tolist(), history=history, best=best, step=step,
+                pool_src=data.pool_src.tolist(),
+                pool_dst=data.pool_dst.tolist() if cfg.reverse_pairs else [],
+                history=history, best=best, step=step,
                 d_hi=d_hi, config=dataclasses.asdict(cfg), job_config=job_config or {}))
         if out_of_time:
             break
@@ -176,7 +183,9 @@ def _init_scale(model, data, rng, states, cfg):
 
 
 def _step(model, data, rng, states, cfg, d_hi, device):
-    s, t, d = data.global_batch(rng, cfg.global_sources, cfg.global_dests)
+    grids = [data.global_batch(rng, cfg.global_sources, cfg.global_dests)]
+    if cfg.reverse_pairs:
+        grids.append(data.reverse_batch(rng, cfg.global_dests, cfg.global_sources))
     parts = []  # local and candidate pairs, grouped up to 16 per source
     if cfg.local_pairs:
         per = min(16, cfg.local_pairs)
@@ -185,13 +194,17 @@ def _step(model, data, rng, states, cfg, d_hi, device):
         per = min(16, cfg.candidate_pairs)
         parts.append(data.candidate_batch(rng, cfg.candidate_pairs // per, per))
     # encode each state of the step once (the encoder is half of a step's time)
-    index_sets = [s, t] + [a for ls, lt, _ in parts for a in (ls, lt)]
+    index_sets = [a for s, t, _ in grids + parts for a in (s, t)]
     nodes, inv = np.unique(np.concatenate(index_sets), return_inverse=True)
     z = model.encode(states[torch.as_tensor(nodes, device=device)])
-    zs, zt, *zparts = z[torch.as_tensor(inv, device=device)].split([len(a) for a in index_sets])
-    # the global pairs are a sources x destinations grid
-    pred = model.latent_distance(zs[:, None], zt[None])
-    loss = pair_loss(pred, torch.as_tensor(d, dtype=torch.float32, device=device), cfg, d_hi).mean()
+    z = z[torch.as_tensor(inv, device=device)].split([len(a) for a in index_sets])
+    zgrid, zparts = z[:2 * len(grids)], z[2 * len(grids):]
+    loss = 0.0
+    # the global (and reverse) pairs are sources x destinations grids
+    for (_, _, d), zs, zt in zip(grids, zgrid[::2], zgrid[1::2]):
+        pred = model.latent_distance(zs[:, None], zt[None])
+        loss = loss + pair_loss(pred, torch.as_tensor(d, dtype=torch.float32, device=device),
+                                cfg, d_hi).mean() / len(grids)
     for (_, _, ld), za, zb in zip(parts, zparts[::2], zparts[1::2]):
         if len(ld):
             loss = loss + cfg.local_weight * pair_loss(

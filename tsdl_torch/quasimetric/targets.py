@@ -20,8 +20,10 @@ from scipy.sparse.csgraph import dijkstra
 from .._search import bounded_knn
 
 
-def _rows(graph, sources):
-    return dijkstra(graph.adjacency_, directed=True, indices=np.asarray(sources))
+def _rows(graph, sources, adjacency=None):
+    """Dijkstra rows from ``sources``; with the transposed adjacency, the distances *to* them."""
+    adjacency = graph.adjacency_ if adjacency is None else adjacency
+    return dijkstra(adjacency, directed=True, indices=np.asarray(sources))
 
 
 def local_table(gd, sources, target_mask, k):
@@ -43,8 +45,10 @@ class PairData:
     """Node splits, the local table, the global source pool and the fixed evaluation sets."""
 
     def __init__(self, gd, transitions, rng, *, holdout, k_local, eval_sources, eval_dests,
-                 eval_k, n_candidates=128, evaluate=True):
+                 eval_k, n_candidates=128, evaluate=True, reverse=False):
         g = gd.graph
+        self.reverse = reverse
+        self._transposed = g.adjacency_.T.tocsr() if reverse else None
         self._tree, self.n_candidates = None, n_candidates
         self.gd, self.n = gd, g.n_nodes
         held = np.zeros(self.n, bool)
@@ -93,12 +97,31 @@ class PairData:
             self.pool_src = rng.choice(self.train_src, size, replace=False)
             self.pool_rows = self.rows_for(self.pool_src)
             self.pool_cand = self.candidates_for(self.pool_src)
+            if self.reverse:
+                self.pool_dst = rng.choice(self.train_nodes, size, replace=False)
+                self.pool_cols = self.cols_for(self.pool_dst)
             return
         slots = rng.choice(size, count, replace=False)
         new = rng.choice(self.train_src, count, replace=False)
         self.pool_src[slots] = new
         self.pool_rows[slots] = self.rows_for(new)
         self.pool_cand[slots] = self.candidates_for(new)
+        if self.reverse:
+            new = rng.choice(self.train_nodes, count, replace=False)
+            self.pool_dst[slots] = new
+            self.pool_cols[slots] = self.cols_for(new)
+
+    def cols_for(self, dests):
+        """Distances from every training source to each of ``dests`` (Dijkstra on the reversed
+        graph): ``(len(dests), len(train_src))``."""
+        return _rows(self.gd.graph, dests, self._transposed)[:, self.train_src].astype(np.float32)
+
+    def reverse_batch(self, rng, n_src, n_dst):
+        """A grid of ``n_src`` random training sources x ``n_dst`` pool destinations: every
+        training source, not only the pool's, meets far destinations."""
+        r = rng.integers(len(self.pool_dst), size=n_dst)
+        c = rng.integers(len(self.train_src), size=n_src)
+        return self.train_src[c], self.pool_dst[r], self.pool_cols[np.ix_(r, c)].T.astype(np.float64)
 
     def candidates_for(self, sources):
         """Columns (into ``train_nodes``) of each source's nearest states in scaled state space:
