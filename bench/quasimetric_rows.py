@@ -11,7 +11,6 @@ learned encoder needs for a given error (docs/quasimetric.md quotes this table).
 import argparse
 
 import numpy as np
-from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 
 import tsdl_torch as T
@@ -30,21 +29,22 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     a = p.parse_args(argv)
     tr = T.collect("tsdl/Acrobot-v1", a.episodes, a.seed)
-    g = T.TSDLGraph.build(tr, a.epsilon)
-    std = g.states_.std(0)
-    Z = g.states_ / np.where(std > 0, std, 1.0) if a.space == "std" else g.states_
+    gd = T.GraphDistance(T.TSDLGraph.build(tr, a.epsilon))
+    S = gd.graph.states_
+    std = S.std(0)
+    Z = S / np.where(std > 0, std, 1.0) if a.space == "std" else S
     rng = np.random.default_rng(a.seed)
-    src = rng.choice(g.n_nodes, a.sources, replace=False)
-    dst = rng.choice(g.n_nodes, min(a.dests, g.n_nodes), replace=False)
-    base = dijkstra(g.adjacency_, directed=True, indices=src)[:, dst]
+    src = rng.choice(len(S), a.sources, replace=False)
+    dst = S[rng.choice(len(S), min(a.dests, len(S)), replace=False)]
+    base = gd.pairwise(S[src], dst)
     dist, nbr = cKDTree(Z).query(Z[src], k=max(a.ranks) + 1)
-    print(f"{g.n_nodes} states; {a.sources} sources x {len(dst)} destinations")
+    print(f"{len(S)} states; {a.sources} sources x {len(dst)} destinations")
     print(f"| r-th nearest state ({a.space} L2) | its distance | median relative row change |")
     print("|---|---|---|")
     for r in a.ranks:
-        rows = dijkstra(g.adjacency_, directed=True, indices=nbr[:, r])[:, dst]
+        rows = gd.pairwise(S[nbr[:, r]], dst)
         both = np.isfinite(base) & np.isfinite(rows)
-        err = median_rel_error(np.where(both, rows, np.inf), np.where(both, base, np.inf))
+        err = median_rel_error(rows[both], base[both])
         print(f"| {r} | {np.median(dist[:, r]):.3f} | {err:.3f} |")
 
 

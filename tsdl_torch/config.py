@@ -89,7 +89,9 @@ class TrainConfig:
     global_sources: int = _f(16, "sources per step for global pairs", low=1)
     global_dests: int = _f(256, "destinations per source per step", low=1)
     reverse_pairs: bool = _f(False, "also train on reverse rows (distances from every training "
-                             "source to a pool of destinations, by Dijkstra on the reversed graph)")
+                             "source to a pool of destinations, by Dijkstra on the reversed "
+                             "graph): a grid of global_dests sources x global_sources "
+                             "destinations a step, sharing the global pairs' loss weight")
     source_pool: int = _f(256, "Dijkstra rows kept for global pairs", low=1)
     refresh_every: int = _f(50, "steps between partial refreshes of the global source pool",
                             low=1)

@@ -20,9 +20,8 @@ from scipy.sparse.csgraph import dijkstra
 from .._search import bounded_knn
 
 
-def _rows(graph, sources, adjacency=None):
-    """Dijkstra rows from ``sources``; with the transposed adjacency, the distances *to* them."""
-    adjacency = graph.adjacency_ if adjacency is None else adjacency
+def _rows(adjacency, sources):
+    """Dijkstra rows from ``sources``; on the transposed adjacency, the distances *to* them."""
     return dijkstra(adjacency, directed=True, indices=np.asarray(sources))
 
 
@@ -114,7 +113,7 @@ class PairData:
     def cols_for(self, dests):
         """Distances from every training source to each of ``dests`` (Dijkstra on the reversed
         graph): ``(len(dests), len(train_src))``."""
-        return _rows(self.gd.graph, dests, self._transposed)[:, self.train_src].astype(np.float32)
+        return _rows(self._transposed, dests)[:, self.train_src].astype(np.float32)
 
     def reverse_batch(self, rng, n_src, n_dst):
         """A grid of ``n_src`` random training sources x ``n_dst`` pool destinations: every
@@ -143,7 +142,7 @@ class PairData:
         return np.repeat(self.pool_src[r], n_per), self.train_nodes[cols].ravel(), d.ravel()
 
     def rows_for(self, sources):
-        return _rows(self.gd.graph, sources)[:, self.train_nodes].astype(np.float32)
+        return _rows(self.gd.graph.adjacency_, sources)[:, self.train_nodes].astype(np.float32)
 
     def global_batch(self, rng, n_src, n_dst):
         r = rng.integers(len(self.pool_src), size=n_src)
@@ -163,14 +162,14 @@ class PairData:
     def _eval_sets(self, rng, n_dst, k):
         g = self.gd.graph
         self.splits = {}
-        val_rows = _rows(g, self.val_src)
+        val_rows = _rows(g.adjacency_, self.val_src)
         self.splits["pairs"] = self._split(rng, self.val_src, val_rows, self.train_nodes, n_dst,
                                            ~self.held)
         held_nodes = np.flatnonzero(self.held)
         if len(held_nodes):
             hs = np.sort(rng.choice(held_nodes, min(len(self.val_src), len(held_nodes)),
                                     replace=False))
-            held_rows = _rows(g, hs)
+            held_rows = _rows(g.adjacency_, hs)
             sp = self._split(rng, hs, held_rows, self.train_nodes, n_dst, ~self.held)
             # and from training states into held-out ones
             c = rng.choice(held_nodes, min(n_dst, len(held_nodes)), replace=False)
