@@ -154,10 +154,12 @@ def main():
         model, last, secs = fit_head(head, tr, gd, a.minutes, train_kw, model_kw, log)
         data = model.pair_data_
         results["heads"][head] = dict(seconds=secs, steps=last["step"], final=last,
+                                      precision=model.fit_precision_,
                                       curve=[{k: h[k] for k in ("seconds", "pairs/median_rel_error",
                                                                 "pairs/spearman")}
                                              for h in model.fit_history_])
-        print(f"{head}: {last['step']} steps in {secs:.0f} s", flush=True)
+        print(f"{head}: {last['step']} steps in {secs:.0f} s ({model.fit_precision_} encoder)",
+              flush=True)
     header = f"{'split':<13}{'head':<6}" + "".join(f"{m:>23}" for m in METRICS)
     print(header)
     for split in ("pairs", "trajectories"):

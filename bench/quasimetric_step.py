@@ -8,7 +8,7 @@
    backward: the numba training kernel against torch's sort (the GPU path).
 2. A whole training step (forward and backward of the default batch: 4,096 global, 2,048 local
    and 2,048 candidate pairs) on Acrobot with 100 random episodes, with the kernel and with
-   torch's sort in its place.
+   torch's sort in its place, and with the encoder in float32 and in bf16 (``precision``).
 """
 import argparse
 import importlib
@@ -79,16 +79,20 @@ def main():
     model.set_normalization(gd.graph.states_)
     states = torch.as_tensor(gd.graph.states_, dtype=torch.float32)
 
-    def step():
+    def step(precision):
         model.zero_grad()
-        fit_module._step(model, data, rng, states, cfg, 100.0, "cpu").backward()
+        fit_module._step(model, data, rng, states, cfg, 100.0, "cpu", precision).backward()
 
-    print(f"Acrobot training step (8,192 pairs), training kernel: {ms(step, a.repeat):.1f} ms",
-          flush=True)
+    bf16 = fit_module.native_bf16("cpu")
+    for precision in ("fp32", "bf16"):
+        note = "" if precision == "fp32" or bf16 else " (emulated: no native bf16 here)"
+        print(f"Acrobot training step (8,192 pairs), training kernel, {precision} encoder: "
+              f"{ms(lambda: step(precision), a.repeat):.1f} ms{note}", flush=True)
     kernel = heads.iqe_components
     heads.iqe_components = torch_sort  # IQE.components looks it up in the module
     try:
-        print(f"Acrobot training step (8,192 pairs), torch sort: {ms(step, a.repeat):.1f} ms")
+        print(f"Acrobot training step (8,192 pairs), torch sort, fp32 encoder: "
+              f"{ms(lambda: step('fp32'), a.repeat):.1f} ms")
     finally:
         heads.iqe_components = kernel
 

@@ -1,3 +1,4 @@
+import importlib
 import json
 
 import numpy as np
@@ -114,14 +115,16 @@ def one_way_chain(n=30):
     return make_batch(obs, acts, nxt)
 
 
-def test_one_way_chain_is_learned_quickly_and_asymmetrically():
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_one_way_chain_is_learned_quickly_and_asymmetrically(precision):
     torch.manual_seed(0)
     batch = one_way_chain()
     gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
     model = QuasimetricDistance(1, latent_dim=32, hidden=64, n_layers=2, component_size=8)
     model.fit(gd, batch, steps=400, warmup=20, lr=3e-3, eval_every=400, loss="log",
               local_pairs=64, global_sources=8, global_dests=32, source_pool=16, holdout=0.0,
-              eval_sources=5, eval_dests=16, progress=False)
+              eval_sources=5, eval_dests=16, progress=False, precision=precision)
+    assert model.fit_precision_ == precision
     X = np.arange(30, dtype=float)[:, None]
     P, D = model.pairwise(X, X), gd.pairwise(X, X)
     fin = np.isfinite(D) & (D > 0)
@@ -292,3 +295,32 @@ def test_reverse_pairs_are_distances_from_training_sources_to_the_pool():
         D = dijkstra(gd.graph.adjacency_, directed=True, indices=s)[:, t]
         np.testing.assert_allclose(d, D)
         assert np.isinf(d).any() and np.isfinite(d).any()  # a one-way chain: both kinds
+
+
+def test_precision_sets_the_encoders_arithmetic_in_training_steps(monkeypatch):
+    fit_module = importlib.import_module("tsdl_torch.quasimetric.fit")  # not the function
+    batch = one_way_chain()
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    seen = []
+    kw = dict(steps=2, warmup=1, local_pairs=8, candidate_pairs=8, global_sources=2,
+              global_dests=8, source_pool=4, holdout=0.0, evaluate=False, progress=False)
+    for precision, want in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+        torch.manual_seed(0)
+        model = QuasimetricDistance(1, latent_dim=16, hidden=16)
+        hook = model.encoder[0].register_forward_hook(
+            lambda mod, args, out: seen.append(out.dtype) if torch.is_grad_enabled() else None)
+        model.fit(gd, batch, precision=precision, **kw)
+        hook.remove()
+        assert seen and set(seen) == {want}
+        seen.clear()
+        # the weights stay float32, and distances after training are float32 arithmetic
+        assert all(p.dtype == torch.float32 for p in model.parameters())
+        assert model.encode(torch.zeros(3, 1)).dtype == torch.float32
+    # auto takes bf16 only where the hardware multiplies it natively
+    monkeypatch.setattr(fit_module, "native_bf16", lambda device: False)
+    assert fit_module.resolve_precision("auto", "cpu") == "fp32"
+    monkeypatch.setattr(fit_module, "native_bf16", lambda device: True)
+    assert fit_module.resolve_precision("auto", "cpu") == "bf16"
+    assert fit_module.resolve_precision("fp32", "cpu") == "fp32"
+    with pytest.raises(ValueError, match="precision"):
+        QuasimetricDistance(1).fit(gd, batch, precision="fp16", **kw)

@@ -28,6 +28,29 @@ def lr_factor(step, cfg, elapsed=0.0):
     return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * min(1.0, t)))
 
 
+def native_bf16(device):
+    """Whether ``device`` multiplies bf16 matrices in hardware (elsewhere bf16 is emulated and
+    slower than float32)."""
+    device = torch.device(device)
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type == "cpu":  # private probes: treat their absence as "no"
+        return any(getattr(torch.cpu, probe, lambda: False)()
+                   for probe in ("_is_avx512_bf16_supported", "_is_amx_tile_supported"))
+    return False
+
+
+def resolve_precision(precision, device):
+    """The arithmetic a training step's encoder runs in: ``"bf16"`` or ``"fp32"``."""
+    if precision == "auto":
+        return "bf16" if native_bf16(device) else "fp32"
+    return precision
+
+
+# how the steps are computed, not what they compute: a resumed run may change them
+_EXECUTION = ("threads", "precision")
+
+
 def pair_loss(pred, true, cfg, d_hi):
     """Per-pair loss; ``d_hi`` is the largest finite distance (the hinge for unreachable pairs)."""
     finite = torch.isfinite(true)
@@ -67,6 +90,7 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
         cfg = make_config(TrainConfig, options)
     elif options:
         cfg = make_config(TrainConfig, {**dataclasses.asdict(cfg), **options})
+    precision = resolve_precision(cfg.precision, model.device)
     if cfg.threads:  # torch's threads and the IQE kernels' (numba) alike
         import numba
         torch.set_num_threads(cfg.threads)
@@ -88,9 +112,9 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
     if resume and ckpt is not None and ckpt.exists():
         state = load_checkpoint(ckpt, "QuasimetricTraining", map_location=device)
         # a key added since the checkpoint was written counts as its default
-        saved = {**dataclasses.asdict(TrainConfig()), **state["config"]}
-        saved.pop("threads")
-        now = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "threads"}
+        saved = {k: v for k, v in {**dataclasses.asdict(TrainConfig()), **state["config"]}.items()
+                 if k not in _EXECUTION}
+        now = {k: v for k, v in dataclasses.asdict(cfg).items() if k not in _EXECUTION}
         changed = sorted(k for k in set(saved) | set(now) if saved.get(k) != now.get(k))
         if changed:  # a resumed run must be the run that was killed
             raise ValueError(f"cannot resume from {str(ckpt)!r}: the training config differs in "
@@ -124,7 +148,7 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
     while step < cfg.steps:
         if step > 0 and step % cfg.refresh_every == 0:
             data.refresh_pool(rng, cfg.source_pool, cfg.refresh_count)
-        loss = _step(model, data, rng, states, cfg, d_hi, device)
+        loss = _step(model, data, rng, states, cfg, d_hi, device, precision)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -167,6 +191,7 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
     bar.close()
     model.eval()
     model.fit_history_ = history
+    model.fit_precision_ = precision
     model.pair_data_ = data
     return history
 
@@ -182,7 +207,7 @@ def _init_scale(model, data, rng, states, cfg):
         model.log_scale.data += float(np.log(np.median(d[ok]) / np.median(pred[ok])))
 
 
-def _step(model, data, rng, states, cfg, d_hi, device):
+def _step(model, data, rng, states, cfg, d_hi, device, precision="fp32"):
     grids = [data.global_batch(rng, cfg.global_sources, cfg.global_dests)]
     if cfg.reverse_pairs:
         grids.append(data.reverse_batch(rng, cfg.global_dests, cfg.global_sources))
@@ -196,7 +221,12 @@ def _step(model, data, rng, states, cfg, d_hi, device):
     # encode each state of the step once (the encoder is half of a step's time)
     index_sets = [a for s, t, _ in grids + parts for a in (s, t)]
     nodes, inv = np.unique(np.concatenate(index_sets), return_inverse=True)
-    z = model.encode(states[torch.as_tensor(nodes, device=device)])
+    # bf16 matrix products make the encoder 2.4x faster on a CPU with AVX512-BF16; the latents
+    # go back to float32 before the head, whose interval sums need the mantissa
+    with torch.autocast(torch.device(device).type, dtype=torch.bfloat16,
+                        enabled=precision == "bf16"):
+        z = model.encode(states[torch.as_tensor(nodes, device=device)])
+    z = z.float()
     z = z[torch.as_tensor(inv, device=device)].split([len(a) for a in index_sets])
     zgrid, zparts = z[:2 * len(grids)], z[2 * len(grids):]
     loss = 0.0
