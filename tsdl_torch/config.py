@@ -106,11 +106,11 @@ class TrainConfig:
     eval_k: int = _f(5, "k of the k-nearest recall", low=1)
     checkpoint_every: int = _f(500, "steps between resumable checkpoints (with a run folder)",
                                low=1)
-    precision: str = _f("auto", "the encoder's arithmetic in training steps: bf16 (autocast; "
-                        "the head, the loss and the weights stay float32), fp32, or auto: bf16 "
-                        "where the device multiplies bf16 natively (CPUs with AVX512-BF16 or "
-                        "AMX, CUDA GPUs that support it), else fp32. Distances after training "
-                        "are float32 either way", choices=("auto", "bf16", "fp32"))
+    precision: str = _f("fp32", "the encoder's arithmetic in training steps: fp32 (default), "
+                        "bf16 (autocast; the head, the loss and the weights stay float32), or "
+                        "auto: bf16 where the device multiplies bf16 natively (CPUs with "
+                        "AVX512-BF16 or AMX, CUDA GPUs that support it), else fp32. Distances "
+                        "after training are float32 either way", choices=("auto", "bf16", "fp32"))
     threads: int = _f(0, "torch and numba threads (0: their defaults)", low=0)
     seed: int = _f(0, "seed of the splits and the pair sampling", low=0)
 
