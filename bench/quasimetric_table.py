@@ -22,8 +22,9 @@ import torch
 from scipy.spatial import cKDTree
 
 import tsdl_torch as T
-from tsdl_torch.quasimetric.fit import median_rel_error
-from tsdl_torch.quasimetric.heads import IQE
+from tsdl_torch.config import TrainConfig, make_config
+from tsdl_torch.quasimetric import QuasimetricDistance
+from tsdl_torch.quasimetric.fit import lr_factor, median_rel_error, pair_loss
 
 
 def main(argv=None):
@@ -57,26 +58,27 @@ def main(argv=None):
     print(f"exact distance between the nearest table states, other-state pairs: "
           f"{median_rel_error(D[near_src][:, near_dst].double().numpy(), D_other):.3f}")
 
-    finite = torch.isfinite(D)
-    d_hi = float(D[finite].max())
-    held = torch.as_tensor(rng.random((n, n)) < 0.1)
-    train_pairs = torch.nonzero(~held & ~torch.eye(n, dtype=torch.bool))
-    held_pairs = torch.nonzero(held & ~torch.eye(n, dtype=torch.bool))
+    d_hi = float(D[torch.isfinite(D)].max())
+    held = torch.as_tensor(rng.random((n, n)) < 0.1)  # a tenth of the pairs, never trained on
+    # the fit's loss (log, with its hinge) and its schedule (cosine over the time budget)
+    cfg = make_config(TrainConfig, dict(steps=10**9, warmup=0, time_limit=a.seconds))
+    # the library's IQE head and output scale, on a free latent per state instead of an encoder
+    model = QuasimetricDistance(S.shape[1], latent_dim=a.latent)
+    with torch.no_grad():
+        model.log_scale.fill_(math.log(20.0))
     z = torch.nn.Parameter(0.5 * torch.randn(n, a.latent))
-    head = IQE(a.latent, 8, "maxmean")
-    log_scale = torch.nn.Parameter(torch.tensor(math.log(20.0)))
-    opt = torch.optim.Adam([z, log_scale, *head.parameters()], lr=a.lr)
+    opt = torch.optim.Adam([z, model.log_scale, *model.head.parameters()], lr=a.lr)
 
     def dist(i, j):
-        return log_scale.exp() * head(z[i], z[j])
+        return model.latent_distance(z[i], z[j])
 
-    def loss_of(pred, true):  # the fit's "log" loss with its hinge
-        fin = torch.isfinite(true)
-        err = (torch.log1p(pred) - torch.log1p(torch.where(fin, true, 0.0))) ** 2
-        return torch.where(fin, err, torch.relu(math.log1p(d_hi) - torch.log1p(pred)) ** 2).mean()
+    def pairs(size, from_held):
+        """``size`` random off-diagonal pairs ``(size, 2)``, from the held-out tenth or the rest."""
+        draw = int(size / (0.1 if from_held else 0.9) * 1.2) + 256  # enough after the filter
+        q = torch.as_tensor(rng.integers(n, size=(draw, 2)))
+        return q[(q[:, 0] != q[:, 1]) & (held[q[:, 0], q[:, 1]] == from_held)][:size]
 
-    probe = [pairs[torch.as_tensor(rng.integers(len(pairs), size=100_000))]
-             for pairs in (train_pairs, held_pairs)]
+    probe = [pairs(100_000, False), pairs(100_000, True)]
 
     @torch.no_grad()
     def report(step, seconds):
@@ -91,10 +93,10 @@ def main(argv=None):
     print("|---|---|---|---|---|")
     step, t0 = 0, time.perf_counter()
     while (elapsed := time.perf_counter() - t0) < a.seconds:
-        for group in opt.param_groups:  # cosine over the time budget, as the fit's schedule
-            group["lr"] = a.lr * (0.05 + 0.475 * (1 + math.cos(math.pi * elapsed / a.seconds)))
-        q = train_pairs[torch.as_tensor(rng.integers(len(train_pairs), size=a.batch))]
-        loss = loss_of(dist(q[:, 0], q[:, 1]), D[q[:, 0], q[:, 1]])
+        for group in opt.param_groups:
+            group["lr"] = a.lr * lr_factor(step, cfg, elapsed)
+        q = pairs(a.batch, False)
+        loss = pair_loss(dist(q[:, 0], q[:, 1]), D[q[:, 0], q[:, 1]], cfg, d_hi).mean()
         opt.zero_grad()
         loss.backward()
         opt.step()

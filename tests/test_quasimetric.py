@@ -261,6 +261,10 @@ def test_resume_refuses_a_changed_training_config(tmp_path):
                if k not in ("format", "format_version", "package_version", "kind")}
     save_checkpoint(tmp_path / "checkpoint.pt", "QuasimetricTraining", payload)
     QuasimetricDistance(1, latent_dim=16, hidden=16).fit(gd, batch, resume=True, **kw)
+    # how a step is computed (precision, threads) may change on resume, not what it computes
+    resumed = QuasimetricDistance(1, latent_dim=16, hidden=16)
+    resumed.fit(gd, batch, resume=True, precision="bf16", **kw)
+    assert resumed.fit_precision_ == "bf16"
 
 
 def test_lr_schedule_spans_the_time_budget_when_it_comes_first():

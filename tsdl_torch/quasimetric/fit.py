@@ -207,7 +207,7 @@ def _init_scale(model, data, rng, states, cfg):
         model.log_scale.data += float(np.log(np.median(d[ok]) / np.median(pred[ok])))
 
 
-def _step(model, data, rng, states, cfg, d_hi, device, precision="fp32"):
+def _step(model, data, rng, states, cfg, d_hi, device, precision):
     grids = [data.global_batch(rng, cfg.global_sources, cfg.global_dests)]
     if cfg.reverse_pairs:
         grids.append(data.reverse_batch(rng, cfg.global_dests, cfg.global_sources))
