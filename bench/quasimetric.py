@@ -121,7 +121,8 @@ def plot_curves(results, path):
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--minutes", type=float, default=10.0, help="training budget per head")
-    p.add_argument("--heads", nargs="+", default=["iqe", "mrn", "mlp", "l2"])
+    p.add_argument("--heads", nargs="*", default=["iqe", "mrn", "mlp", "l2"],
+                   help="heads to fit and compare (none: only the --dknn part)")
     p.add_argument("--dknn", action="store_true")
     p.add_argument("--dknn-minutes", type=float, default=5.0)
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
@@ -131,6 +132,7 @@ def main():
     p.add_argument("--plot", default="docs/quasimetric_curve.png",
                    help="figure of the held-out error against training time")
     p.add_argument("--replot", metavar="JSON", help="only redraw --plot from a results file")
+    p.add_argument("--save", metavar="PT", help="save the last head's fitted model here")
     p.add_argument("train", nargs="*", metavar="key=value", help="TrainConfig overrides")
     a = p.parse_args()
     if a.replot:
@@ -153,13 +155,20 @@ def main():
     for head in a.heads:
         model, last, secs = fit_head(head, tr, gd, a.minutes, train_kw, model_kw, log)
         data = model.pair_data_
-        results["heads"][head] = dict(seconds=secs, steps=last["step"], final=last,
+        with tempfile.TemporaryDirectory() as tmp:
+            model.save(Path(tmp) / "m.pt")
+            mb = os.path.getsize(Path(tmp) / "m.pt") / 2**20
+        results["heads"][head] = dict(seconds=secs, steps=last["step"], final=last, checkpoint_mb=mb,
                                       precision=model.fit_precision_,
                                       curve=[{k: h[k] for k in ("seconds", "pairs/median_rel_error",
                                                                 "pairs/spearman")}
                                              for h in model.fit_history_])
-        print(f"{head}: {last['step']} steps in {secs:.0f} s ({model.fit_precision_} encoder)",
-              flush=True)
+        if a.save:
+            model.save(a.save)
+        table = (f", of them {last['table_step']} of the state table"
+                 if "table_step" in last else "")
+        print(f"{head}: {last['step']} steps{table} in {secs:.0f} s ({model.fit_precision_} "
+              f"encoder); checkpoint {mb:.2f} MB", flush=True)
     header = f"{'split':<13}{'head':<6}" + "".join(f"{m:>23}" for m in METRICS)
     print(header)
     for split in ("pairs", "trajectories"):

@@ -328,3 +328,164 @@ def test_precision_sets_the_encoders_arithmetic_in_training_steps(monkeypatch):
     assert fit_module.resolve_precision("fp32", "cpu") == "fp32"
     with pytest.raises(ValueError, match="precision"):
         QuasimetricDistance(1).fit(gd, batch, precision="fp16", **kw)
+
+
+def test_pairs_of_table_states_go_through_the_table_and_others_through_the_encoder():
+    from tsdl_torch.quasimetric import StateTable
+    torch.manual_seed(0)
+    m = QuasimetricDistance(3, latent_dim=8, hidden=16)
+    S = np.random.default_rng(0).normal(size=(50, 3))
+    S[0, 1] = -0.0  # matched as 0.0, like the graph's own state lookup
+    table = StateTable(S, latent_dim=16)
+    other = S[:5] + 1e-3
+    X = np.concatenate([S[:10], other])
+    enc = m.pairwise(X, X)
+    m.set_table(table)
+    assert "n=50" in repr(m) and table.latents.dtype == torch.float32
+    probe = S.copy()
+    probe[0, 1] = 0.0
+    np.testing.assert_array_equal(m.table_rows(np.concatenate([probe, other])),
+                                  np.r_[np.arange(50), -np.ones(5)])
+    P = m.pairwise(X, X)
+    T = table.latents_numpy()
+    np.testing.assert_allclose(P[:10, :10], table.latent_pairwise(T[:10], T[:10]))
+    np.testing.assert_array_equal(P[10:], enc[10:])  # a state off the table: the encoder's
+    np.testing.assert_array_equal(P[:10, 10:], enc[:10, 10:])
+    # the same routing through state_set and through the k-nearest index
+    ss = m.state_set(X)
+    q, t = np.repeat(np.arange(15), 15), np.tile(np.arange(15), 15)
+    np.testing.assert_allclose(ss.pairs(q, t), P.ravel())
+    np.testing.assert_allclose(ss.pairwise(np.arange(15), np.arange(15)), P)
+    # k-nearest search stays the encoder's (the table ranks near neighbours worse)
+    d, i = m.index(S[:10], search="exhaustive").query(X, 3)
+    np.testing.assert_allclose(d, np.sort(enc[:, :10], 1)[:, :3])
+    x = torch.as_tensor(X, dtype=torch.float32)
+    np.testing.assert_allclose(m(x[:, None], x[None]).detach().numpy(), P, rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="table must be a StateTable"):
+        m.set_table(T)
+    with pytest.raises(ValueError, match="3 features but the model expects state_dim=2"):
+        QuasimetricDistance(2).set_table(table)
+    m.set_table(None)
+    np.testing.assert_array_equal(m.pairwise(X, X), enc)
+
+
+def test_state_keys_tell_close_rows_apart():
+    from tsdl_torch.quasimetric.model import _state_keys
+    x = torch.as_tensor(np.random.default_rng(0).normal(size=(20000, 4)), dtype=torch.float32)
+    near = x.clone()
+    near[:, 2] = torch.nextafter(near[:, 2], torch.tensor(np.inf))  # one ulp away
+    keys = _state_keys(torch.cat([x, near]))
+    assert len(torch.unique(keys)) == 40000 and (keys >= 0).all()
+    torch.testing.assert_close(_state_keys(x.clone()), keys[:20000], rtol=0, atol=0)
+
+
+def test_save_load_round_trip_keeps_the_table(tmp_path):
+    from tsdl_torch.quasimetric import StateTable
+    m = QuasimetricDistance(2, latent_dim=8, hidden=16)
+    S = np.random.default_rng(0).normal(size=(30, 2))
+    m.set_table(StateTable(S, latent_dim=16, component_size=4, reduction="sum"))
+    m.save(tmp_path / "m.pt")
+    n = T.load(tmp_path / "m.pt")
+    X = np.concatenate([S[:10], S[:10] + 0.5])  # table states and others
+    np.testing.assert_array_equal(m.pairwise(X, X), n.pairwise(X, X))
+    assert len(n.table.states) == 30 and n.table.config == m.table.config
+    sd = torch.load(tmp_path / "m.pt", weights_only=True)["state_dict"]
+    assert sd["table.latents"].dtype == torch.float16
+    # a model saved before tables existed still loads
+    ckpt = torch.load(tmp_path / "m.pt", weights_only=True)
+    ckpt["state_dict"] = {k: v for k, v in sd.items() if not k.startswith("table.")}
+    del ckpt["table"]
+    torch.save(ckpt, tmp_path / "old.pt")
+    assert T.load(tmp_path / "old.pt").table is None
+
+
+def test_table_pairs_never_draw_the_validation_pairs():
+    from tsdl_torch.quasimetric.targets import PairData, TablePairs
+    batch = one_way_chain(40)
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    rng = np.random.default_rng(0)
+    data = PairData(gd, batch, rng, holdout=0.0, k_local=4, eval_sources=6, eval_dests=8,
+                    eval_k=2)
+    pairs = TablePairs(data, rng, pool=8, k_local=4)
+    sp = data.splits["pairs"]
+    banned = set(zip(sp["src"].tolist(), sp["dst"].tolist()))
+    D = gd.pairwise(gd.graph.states_, gd.graph.states_)
+    seen_val_src = False
+    for step in range(30):
+        if step % 5 == 0:
+            pairs.refresh(rng, 3)
+        i, j, d = pairs.batch(rng, 4, 16, 16)
+        s, t = pairs.nodes[i], pairs.nodes[j]
+        assert not banned & set(zip(s.tolist(), t.tolist()))
+        np.testing.assert_array_equal(d, D[s, t])
+        seen_val_src |= bool(np.isin(s, data.val_src).any())
+    assert seen_val_src  # validation sources are table states: they train with other partners
+
+
+def test_table_stage_fits_training_states_and_leaves_the_encoder(monkeypatch):
+    import copy
+
+    fit_module = importlib.import_module("tsdl_torch.quasimetric.fit")
+    torch.manual_seed(0)
+    batch = one_way_chain()
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    before = {}
+    real = fit_module._fit_table
+
+    def snapshot_then_fit(model, *args, **kwargs):  # the model as the encoder stage left it
+        before["model"] = copy.deepcopy(model)
+        return real(model, *args, **kwargs)
+    monkeypatch.setattr(fit_module, "_fit_table", snapshot_then_fit)
+    m = QuasimetricDistance(1, latent_dim=32, hidden=64, n_layers=2)
+    m.fit(gd, batch, steps=100, warmup=20, lr=3e-3, eval_every=100, loss="log", local_pairs=64,
+          global_sources=8, global_dests=32, source_pool=16, holdout=0.0, eval_sources=5,
+          eval_dests=16, progress=False, table=True, table_steps=300, table_dim=16,
+          table_dests=16, table_lr=0.1)
+    base = before["model"]
+    assert base.table is None
+    for (name, p), q in zip(m.named_parameters(), base.parameters()):
+        if not name.startswith("table."):
+            torch.testing.assert_close(p, q, rtol=0, atol=0, msg=name)  # no weight moved
+    X = np.arange(30, dtype=float)[:, None]
+    assert len(m.table.states) == 30 and (m.table_rows(X) >= 0).all()
+    D = gd.pairwise(X, X)
+    fin = np.isfinite(D) & (D > 0)
+
+    def err(P):
+        return np.median(np.abs(P[fin] - D[fin]) / D[fin])
+    P = m.pairwise(X, X)
+    assert err(P) < 0.1 and err(P) != err(base.pairwise(X, X))
+    assert P[~np.isfinite(D)].mean() > 3 * P[fin].mean()  # still one-way
+    h = m.fit_history_
+    assert [e["step"] for e in h] == [100, 200, 300, 400] and h[-1]["table_step"] == 300
+    # the rows the fits train on (a 30-state chain leaves the validation sources too few
+    # partners to place them: the held-out pairs are measured at scale, in the benchmark)
+    assert h[-1]["seen/median_rel_error"] < h[1]["seen/median_rel_error"]
+    # states off the table still go through the (unchanged) encoder
+    Y = X[:5] + 0.5
+    np.testing.assert_array_equal(m.pairwise(Y, Y), base.pairwise(Y, Y))
+
+
+def test_shipped_quasimetric_configs_load():
+    from pathlib import Path
+
+    from tsdl_torch.config import QuasimetricJobConfig, load_config
+    root = Path(__file__).parents[1] / "configs"
+    cfg = load_config(QuasimetricJobConfig, root / "quasimetric_acrobot_table.yaml")
+    assert cfg.table and cfg.latent_dim == cfg.table_dim == 64
+    assert not load_config(QuasimetricJobConfig, root / "quasimetric_acrobot.yaml").table
+
+
+def test_training_script_with_a_table_saves_it(tmp_path):
+    from train import quasimetric as job
+    out = job.main(["env=cartpole", "n_episodes=4", "epsilon=0.25", "steps=20", "eval_every=20",
+                    "warmup=5", "latent_dim=16", "hidden=16", "local_pairs=32",
+                    "global_sources=4", "global_dests=16", "source_pool=8", "eval_sources=5",
+                    "eval_dests=10", "table=true", "table_dim=16", "table_steps=20",
+                    "table_dests=16", f"run_root={tmp_path}", "run_name=t", "progress=false"])
+    assert out == 0
+    metrics = json.loads((tmp_path / "t" / "metrics.json").read_text())
+    assert metrics["history"][-1]["table_step"] == 20 and metrics["history"][-1]["step"] == 40
+    model = T.load(tmp_path / "t" / "model.pt")
+    assert model.table is not None and model.table.config["latent_dim"] == 16
+    assert model.checkpoint_extra_["metrics"]["table_step"] == 20

@@ -96,6 +96,21 @@ class TrainConfig:
     refresh_every: int = _f(50, "steps between partial refreshes of the global source pool",
                             low=1)
     refresh_count: int = _f(32, "pool sources replaced at each refresh", low=1)
+    table: bool = _f(False, "after the encoder, fit a StateTable: a free latent per training "
+                     "state with an IQE head of its own. A pair of two training states is then "
+                     "measured by the table, any other pair by the encoder. Costs table_dim x 2 "
+                     "bytes per state in the checkpoint")
+    table_dim: int = _f(64, "latent size of the table", low=2)
+    table_steps: int = _f(20_000, "optimisation steps of the table stage", low=1)
+    table_time_limit: Optional[float] = _f(None, "stop the table stage after this many seconds",
+                                           low=0, low_open=True)
+    table_lr: float = _f(1e-2, "peak learning rate of the table (Adam; cosine decay to 1/20 over "
+                         "table_steps or table_time_limit)", low=0, low_open=True)
+    table_dests: int = _f(1024, "table stage: random destinations per pool row (and sources per "
+                          "pool column) a step, with global_sources rows and columns and "
+                          "local_pairs local pairs", low=1)
+    table_refresh: int = _f(4, "table stage: pool rows and columns replaced every 10 steps",
+                            low=0)
     holdout: float = _f(0.1, "fraction of episodes held out for the trajectory split", low=0,
                         high_open=1.0)
     evaluate: bool = _f(True, "compute the held-out metrics (False: train only, e.g. inside "

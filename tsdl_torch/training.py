@@ -134,8 +134,7 @@ def run_quasimetric(cfg: QuasimetricJobConfig):
     step = history[-1]["step"] if history else 0
     data = model.pair_data_
     sp = data.splits["pairs"]
-    Z = best.latents(graph.states_)
-    pred = best.latent_pairs(Z, Z, sp["src"], sp["dst"])
+    pred = best.state_set(graph.states_).pairs(sp["src"], sp["dst"])
     fin = np.isfinite(sp["d"])
     run.writer.add_histogram("pairs/predicted", pred[fin], step)
     run.writer.add_histogram("pairs/true", sp["d"][fin], step)

@@ -1,6 +1,7 @@
 """Fitting a QuasimetricDistance to exact TSDL distances, and its held-out metrics."""
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
@@ -91,6 +92,7 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
     elif options:
         cfg = make_config(TrainConfig, {**dataclasses.asdict(cfg), **options})
     precision = resolve_precision(cfg.precision, model.device)
+    model.set_table(None)  # a refit starts from the encoder alone
     if cfg.threads:  # torch's threads and the IQE kernels' (numba) alike
         import numba
         torch.set_num_threads(cfg.threads)
@@ -166,10 +168,7 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
             metrics = evaluate_model(model, data, cfg, d_hi)
             metrics.update(step=step, seconds=time.perf_counter() - t0)
             history.append(metrics)
-            if writer is not None:
-                for key, v in metrics.items():
-                    if key not in ("step",):
-                        writer.add_scalar(key if "/" in key else f"eval/{key}", v, step)
+            _log_metrics(writer, metrics)
             if run_dir is not None and metrics["loss/val"] < best:
                 best = metrics["loss/val"]
                 model.save(Path(run_dir) / "model.pt",
@@ -189,11 +188,90 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
         if out_of_time:
             break
     bar.close()
+    if cfg.table:
+        history += _fit_table(model, data, rng, states, cfg, d_hi, step, clock[0], writer,
+                              progress)
+        if run_dir is not None:  # the model with its table; the encoder fit's best is replaced
+            last = history[-1] if history else {}
+            model.save(Path(run_dir) / "model.pt",
+                       extra=dict(step=last.get("step", step), metrics=last,
+                                  job_config=job_config or {}))
     model.eval()
     model.fit_history_ = history
     model.fit_precision_ = precision
     model.pair_data_ = data
     return history
+
+
+def _fit_table(model, data, rng, states, cfg, d_hi, step0, seconds0, writer, progress):
+    """Second stage of ``table=True``: a :class:`StateTable` of every training state (its own
+    latents and IQE head, from random values), fitted to exact distances among training states.
+    The encoder is not touched: pairs involving any other state stay the encoder's.
+
+    Returns the evaluation history of the stage, its steps counted after the encoder's and its
+    seconds after the encoder's."""
+    from tqdm.auto import tqdm
+
+    from .model import StateTable
+    from .targets import TablePairs
+
+    pairs = TablePairs(data, rng, cfg.source_pool, cfg.k_local)
+    table = StateTable(states[torch.as_tensor(pairs.nodes, device=states.device)].cpu(),
+                       cfg.table_dim, model.config["component_size"],
+                       model.config["reduction"]).to(states.device)
+    with torch.no_grad():  # start the scale at the typical distance of the random latents
+        i, j, d = pairs.batch(rng, 8, 256, 0)
+        pred = table.latent_distance(table.latents[i], table.latents[j]).cpu().numpy()
+        ok = np.isfinite(d) & (pred > 0)
+        if ok.any():
+            table.log_scale.fill_(float(np.log(np.median(d[ok]) / np.median(pred[ok]))))
+    opt = torch.optim.Adam(table.parameters(), lr=cfg.table_lr)
+    # the encoder stage's schedule (cosine to lr / 20), over the table's steps or time budget
+    tcfg = dataclasses.replace(cfg, steps=cfg.table_steps, time_limit=cfg.table_time_limit,
+                               warmup=0)
+    history = []
+    bar = tqdm(total=cfg.table_steps, desc="fit table", disable=not progress)
+    t0 = time.perf_counter()
+    for step in range(1, cfg.table_steps + 1):
+        for group in opt.param_groups:
+            group["lr"] = cfg.table_lr * lr_factor(step - 1, tcfg, time.perf_counter() - t0)
+        if step % 10 == 0 and cfg.table_refresh:
+            pairs.refresh(rng, cfg.table_refresh)
+        i, j, d = pairs.batch(rng, cfg.global_sources, cfg.table_dests, cfg.local_pairs)
+        i, j = torch.as_tensor(i, device=states.device), torch.as_tensor(j, device=states.device)
+        loss = pair_loss(table.latent_distance(table.latents[i], table.latents[j]),
+                         torch.as_tensor(d, dtype=torch.float32, device=states.device),
+                         cfg, d_hi).mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        bar.update(1)
+        if writer is not None and step % 10 == 0:
+            writer.add_scalar("loss/train", loss.item(), step0 + step)
+            writer.add_scalar("lr", opt.param_groups[0]["lr"], step0 + step)
+        out_of_time = (cfg.table_time_limit is not None
+                       and time.perf_counter() - t0 > cfg.table_time_limit)
+        if cfg.evaluate and (step % cfg.eval_every == 0 or step == cfg.table_steps or out_of_time):
+            # a copy, rounded to float16 as the checkpoint keeps it; training goes on unrounded
+            model.set_table(copy.deepcopy(table))
+            metrics = evaluate_model(model, data, cfg, d_hi)
+            metrics.update(step=step0 + step, table_step=step,
+                           seconds=seconds0 + time.perf_counter() - t0)
+            history.append(metrics)
+            _log_metrics(writer, metrics)
+            model.train()
+        if out_of_time:
+            break
+    bar.close()
+    model.set_table(table)
+    return history
+
+
+def _log_metrics(writer, metrics):
+    if writer is not None:
+        for key, v in metrics.items():
+            if key != "step":
+                writer.add_scalar(key if "/" in key else f"eval/{key}", v, metrics["step"])
 
 
 def _init_scale(model, data, rng, states, cfg):
@@ -253,10 +331,10 @@ def median_rel_error(pred, true):
 def evaluate_model(model, data, cfg, d_hi):
     """Held-out metrics on both splits (prefixes ``pairs/`` and ``trajectories/``)."""
     model.eval()
-    Z = model.latents(data.gd.graph.states_)
+    ss = model.state_set(data.gd.graph.states_)  # pairs of table states through the table
     out = {}
     for name, sp in data.splits.items():
-        pred = model.latent_pairs(Z, Z, sp["src"], sp["dst"])
+        pred = ss.pairs(sp["src"], sp["dst"])
         true = sp["d"]
         loss = pair_loss(torch.as_tensor(pred), torch.as_tensor(true), cfg, d_hi).mean().item()
         fin = np.isfinite(true)
@@ -268,7 +346,7 @@ def evaluate_model(model, data, cfg, d_hi):
         if (~fin).any():
             out[f"{name}/unreachable_above_max"] = float((pred[~fin] > d_hi).mean())
         out[f"{name}/knn_recall"], out[f"{name}/knn_recall_exhaustive"] = _knn_recall(
-            model, Z, data, name)
+            model, ss, data, data.knn_queries[name][0], data.knn_truth[name])
     out["loss/val"] = out["pairs/loss"]
     # the same error on rows the fit trains on (random destinations): near the held-out error
     # the fit is underfitting, far below it overfitting its sources
@@ -276,14 +354,20 @@ def evaluate_model(model, data, cfg, d_hi):
     r = rng.integers(len(data.pool_src), size=min(64, len(data.pool_src)))
     c = rng.integers(len(data.train_nodes), size=min(256, len(data.train_nodes)))
     out["seen/median_rel_error"] = median_rel_error(
-        model.latent_pairwise(Z[data.pool_src[r]], Z[data.train_nodes[c]]),
+        ss.pairwise(data.pool_src[r], data.train_nodes[c]),
         data.pool_rows[np.ix_(r, c)].astype(np.float64))
+    # and the k-nearest recall of those sources, whose near pairs the fit trains on
+    rows = np.full((len(r), data.n), np.inf)
+    rows[:, data.train_nodes] = data.pool_rows[r]
+    out["seen/knn_recall_exhaustive"] = _knn_recall(
+        model, ss, data, data.pool_src[r], data._true_knn(data.pool_src[r], rows, data.knn_k),
+        pooled=False)[1]
     # triangle inequality on random triples, asymmetry error among the validation sources
-    x, y, z = (rng.integers(len(Z), size=2000) for _ in range(3))
-    dxy, dyz, dxz = (model.latent_pairs(Z, Z, a, b) for a, b in ((x, y), (y, z), (x, z)))
+    x, y, z = (rng.integers(len(ss.Z), size=2000) for _ in range(3))
+    dxy, dyz, dxz = (ss.pairs(a, b) for a, b in ((x, y), (y, z), (x, z)))
     out["triangle_violations"] = float((dxz > dxy + dyz + 1e-4 * (1 + dxz)).mean())
     src, vv = data.asym
-    P = model.latent_pairwise(Z[src], Z[src])
+    P = ss.pairwise(src, src)
     both = np.isfinite(vv) & np.isfinite(vv.T)
     np.fill_diagonal(both, False)
     if both.any():
@@ -292,21 +376,23 @@ def evaluate_model(model, data, cfg, d_hi):
     return {k: float(v) for k, v in out.items()}  # plain floats: checkpoints load weights_only
 
 
-def _knn_recall(model, Z, data, name):
-    """Recall of the true k nearest training samples (per action): (through the pool search,
-    exhaustive over all samples)."""
-    src, _ = data.knn_queries[name]
+def _knn_recall(model, ss, data, src, truth, pooled=True):
+    """Recall of the true k nearest training samples (per action) of the states ``src``:
+    (through the pool search, exhaustive over all samples); ``truth`` from ``_true_knn``. Both
+    are the k-nearest index's, which searches with the encoder even where a table is set."""
     states = data.gd.graph.states_
     k = data.knn_k
     hits = np.zeros(2)
     total = 0
-    for nodes, true_order, finite in data.knn_truth[name]:
+    for nodes, true_order, finite in truth:
         kk = min(k, len(nodes))
-        exhaustive = np.argsort(model.latent_pairwise(Z[src], Z[nodes]), axis=1, kind="stable")[:, :kk]
-        _, pooled = model.index(states[nodes], search="pool").query(states[src], kk)
+        exhaustive = np.argsort(model.latent_pairwise(ss.Z[src], ss.Z[nodes]), axis=1,
+                                kind="stable")[:, :kk]
+        pool = (model.index(states[nodes], search="pool").query(states[src], kk)[1] if pooled
+                else exhaustive)
         for r in range(len(src)):
             t = set(true_order[r][finite[r]].tolist())
             if t:
-                hits += [len(t & set(pooled[r].tolist())), len(t & set(exhaustive[r].tolist()))]
+                hits += [len(t & set(pool[r].tolist())), len(t & set(exhaustive[r].tolist()))]
                 total += len(t)
     return tuple(hits / total) if total else (float("nan"), float("nan"))

@@ -16,7 +16,53 @@ from .heads import HEADS, IQE
 KIND = "QuasimetricDistance"
 
 
-class QuasimetricDistance(nn.Module, Distance):
+class _LatentSpace:
+    """Distances between latents, for a module with a ``head``, a ``log_scale`` and a
+    ``device``: the encoder's latent space and the state table's share them."""
+
+    def latent_distance(self, zx, zy):
+        """Distances between latents. Shape: ``(..., latent_dim)`` broadcastable -> ``(...)``."""
+        return self.log_scale.exp() * self.head(zx, zy)
+
+    def _iqe_fast(self):
+        return isinstance(self.head, IQE) and self.device.type == "cpu"
+
+    def _iqe_args(self):
+        h = self.head
+        mix = float(torch.sigmoid(h.mix_logit)) if h.reduction == "maxmean" else 1.0
+        return h.n_components, h.component_size, mix, h.reduction == "maxmean"
+
+    @torch.no_grad()
+    def latent_pairwise(self, ZX, ZY, chunk=2048):
+        """All distances between two sets of latents (numpy) -> ``(len(ZX), len(ZY))``."""
+        scale = float(self.log_scale.exp())
+        if self._iqe_fast():
+            xs, xo = _kernels.sort_components(ZX, self.head.component_size)
+            return scale * _kernels.iqe_matrix(xs, xo, ZY, *self._iqe_args())
+        zy = torch.as_tensor(ZY, dtype=torch.float32, device=self.device)
+        rows = max(1, chunk * 256 // max(1, len(ZY)))
+        out = []
+        for i in range(0, len(ZX), rows):
+            zx = torch.as_tensor(ZX[i:i + rows], dtype=torch.float32, device=self.device)
+            out.append(self.latent_distance(zx[:, None], zy[None]).double().cpu().numpy())
+        return np.concatenate(out) if out else np.empty((0, len(ZY)))
+
+    @torch.no_grad()
+    def latent_pairs(self, ZX, ZY, q, t, chunk=65536):
+        """Distances of the listed pairs ``(ZX[q[p]], ZY[t[p]])`` -> ``(len(q),)``."""
+        if self._iqe_fast():
+            xs, xo = _kernels.sort_components(ZX, self.head.component_size)
+            return float(self.log_scale.exp()) * _kernels.iqe_pairs(
+                xs, xo, ZY, q.astype(np.int64), t.astype(np.int64), *self._iqe_args())
+        out = []
+        for i in range(0, len(q), chunk):
+            zx = torch.as_tensor(ZX[q[i:i + chunk]], dtype=torch.float32, device=self.device)
+            zy = torch.as_tensor(ZY[t[i:i + chunk]], dtype=torch.float32, device=self.device)
+            out.append(self.latent_distance(zx, zy).double().cpu().numpy())
+        return np.concatenate(out) if out else np.empty(0)
+
+
+class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
     """A neural (quasi)metric ``d(x, y) = scale * head(encoder(x), encoder(y))`` on states.
 
     The encoder is an MLP on standardised states; the head is one of ``"iqe"`` (default),
@@ -83,9 +129,26 @@ class QuasimetricDistance(nn.Module, Distance):
         self.register_buffer("state_mean", torch.zeros(state_dim))
         self.register_buffer("state_std", torch.ones(state_dim))
         self.log_scale = nn.Parameter(torch.zeros(()))  # a positive scale keeps the axioms
+        self.table = None  # a StateTable, set by fit(table=True) or set_table
 
     def extra_repr(self):
         return ", ".join(f"{k}={v!r}" for k, v in self.config.items())
+
+    def set_table(self, table):
+        """Attach a :class:`StateTable` (or ``None`` to remove it): a pair of two states the
+        table holds is then measured by the table, every other pair by the encoder. The table's
+        latents are rounded to float16 precision, the precision the checkpoint keeps."""
+        if table is not None:
+            if not isinstance(table, StateTable):
+                raise ValueError(f"table must be a StateTable or None; got {type(table).__name__}")
+            if table.dim != self.dim:
+                raise ValueError(f"the table's states have {table.dim} features but the model "
+                                 f"expects state_dim={self.dim}")
+            with torch.no_grad():
+                table.latents.copy_(table.latents.half().float())
+            table.to(self.device)
+        self.table = table
+        return self
 
     @property
     def device(self):
@@ -106,12 +169,15 @@ class QuasimetricDistance(nn.Module, Distance):
                              f"shape {tuple(x.shape)}")
         return self.encoder((x - self.state_mean) / self.state_std)
 
-    def latent_distance(self, zx, zy):
-        """Distances between latents. Shape: ``(..., latent_dim)`` broadcastable -> ``(...)``."""
-        return self.log_scale.exp() * self.head(zx, zy)
-
     def forward(self, x, y):
-        return self.latent_distance(self.encode(x), self.encode(y))
+        d = self.latent_distance(self.encode(x), self.encode(y))
+        if self.table is None:
+            return d
+        rx, ry = torch.broadcast_tensors(self.table.rows(x), self.table.rows(y))
+        both = (rx >= 0) & (ry >= 0)  # pairs of table states: the table's distance
+        T = self.table.latents
+        return torch.where(both, self.table.latent_distance(T[rx.clamp(min=0)],
+                                                            T[ry.clamp(min=0)]), d)
 
     # -- numpy side: the distance interface ------------------------------------------------------
     @torch.no_grad()
@@ -123,48 +189,40 @@ class QuasimetricDistance(nn.Module, Distance):
                for i in range(0, len(X), chunk)]
         return np.concatenate(out) if out else np.empty((0, self.config["latent_dim"]))
 
-    def _iqe_fast(self):
-        return isinstance(self.head, IQE) and self.device.type == "cpu"
-
-    def _iqe_args(self):
-        h = self.head
-        mix = float(torch.sigmoid(h.mix_logit)) if h.reduction == "maxmean" else 1.0
-        return h.n_components, h.component_size, mix, h.reduction == "maxmean"
-
-    @torch.no_grad()
-    def latent_pairwise(self, ZX, ZY, chunk=2048):
-        """All distances between two sets of latents (numpy) -> ``(len(ZX), len(ZY))``."""
-        scale = float(self.log_scale.exp())
-        if self._iqe_fast():
-            xs, xo = _kernels.sort_components(ZX, self.head.component_size)
-            return scale * _kernels.iqe_matrix(xs, xo, ZY, *self._iqe_args())
-        zy = torch.as_tensor(ZY, dtype=torch.float32, device=self.device)
-        rows = max(1, chunk * 256 // max(1, len(ZY)))
-        out = []
-        for i in range(0, len(ZX), rows):
-            zx = torch.as_tensor(ZX[i:i + rows], dtype=torch.float32, device=self.device)
-            out.append(self.latent_distance(zx[:, None], zy[None]).double().cpu().numpy())
-        return np.concatenate(out) if out else np.empty((0, len(ZY)))
-
-    @torch.no_grad()
-    def latent_pairs(self, ZX, ZY, q, t, chunk=65536):
-        """Distances of the listed pairs ``(ZX[q[p]], ZY[t[p]])`` -> ``(len(q),)``."""
-        if self._iqe_fast():
-            xs, xo = _kernels.sort_components(ZX, self.head.component_size)
-            return float(self.log_scale.exp()) * _kernels.iqe_pairs(
-                xs, xo, ZY, q.astype(np.int64), t.astype(np.int64), *self._iqe_args())
-        out = []
-        for i in range(0, len(q), chunk):
-            zx = torch.as_tensor(ZX[q[i:i + chunk]], dtype=torch.float32, device=self.device)
-            zy = torch.as_tensor(ZY[t[i:i + chunk]], dtype=torch.float32, device=self.device)
-            out.append(self.latent_distance(zx, zy).double().cpu().numpy())
-        return np.concatenate(out) if out else np.empty(0)
+    def table_rows(self, X):
+        """Row of each state (numpy ``(n, d)``) in the table, -1 where it holds none."""
+        X = self._states(X, "X")
+        if self.table is None:
+            return np.full(len(X), -1, np.int64)
+        return self.table.rows_numpy(X)
 
     def pairwise(self, X, Y):
-        return self.latent_pairwise(self.latents(X), self.latents(Y))
+        X, Y = self._states(X, "X"), self._states(Y, "Y")
+        rx, ry = self.table_rows(X), self.table_rows(Y)
+        fx, fy = rx >= 0, ry >= 0
+        if not (fx.any() and fy.any()):
+            return self.latent_pairwise(self.latents(X), self.latents(Y))
+        # pairs of table states through the table; the rest through the encoder
+        D = np.empty((len(X), len(Y)))
+        T = self.table.latents_numpy()
+        D[np.ix_(fx, fy)] = self.table.latent_pairwise(T[rx[fx]], T[ry[fy]])
+        if not fx.all():
+            D[~fx] = self.latent_pairwise(self.latents(X[~fx]), self.latents(Y))
+        if not fy.all():
+            D[np.ix_(fx, ~fy)] = self.latent_pairwise(self.latents(X[fx]), self.latents(Y[~fy]))
+        return D
+
+    def state_set(self, states):
+        """Distances among a fixed set of ``states`` ``(n, d)``, each encoded (or looked up)
+        once: ``.pairs(q, t)`` and ``.pairwise(q, t)`` take index arrays into ``states``."""
+        return _StateSet(self, self._states(states, "states"))
 
     def index(self, targets, search="auto"):
-        """k-nearest search over ``targets``; ``search`` is "auto", "pool" or "exhaustive"."""
+        """k-nearest search over ``targets``; ``search`` is "auto", "pool" or "exhaustive".
+
+        The search, and the distances it returns, are the encoder's even for states a table
+        holds: the table ranks near neighbours worse than the encoder and has no cheap
+        candidate bound (docs/quasimetric.md, "The state table"), so DkNN is unchanged by it."""
         check_choice(search, "search", ("auto", "pool", "exhaustive"))
         return _LatentIndex(self, self._states(targets, "targets"), search)
 
@@ -177,10 +235,14 @@ class QuasimetricDistance(nn.Module, Distance):
         return self
 
     def save(self, path, extra=None):
-        """Write config, state normalisation and weights to one checkpoint file."""
-        save_checkpoint(path, KIND, dict(config=dict(self.config),
-                                         state_dict={k: v.detach().cpu() for k, v in
-                                                     self.state_dict().items()},
+        """Write config, state normalisation, weights and the table (if any; its latents in
+        float16) to one checkpoint file."""
+        sd = {k: v.detach().cpu() for k, v in self.state_dict().items()}
+        table = None
+        if self.table is not None:
+            table = dict(self.table.config)
+            sd["table.latents"] = sd["table.latents"].half()
+        save_checkpoint(path, KIND, dict(config=dict(self.config), state_dict=sd, table=table,
                                          extra=extra or {}))
 
     @classmethod
@@ -188,7 +250,12 @@ class QuasimetricDistance(nn.Module, Distance):
         data = load_checkpoint(path, KIND)
         try:
             model = cls(**data["config"])
-            model.load_state_dict(data["state_dict"])
+            sd = dict(data["state_dict"])
+            if data.get("table") is not None:
+                n = sd["table.states"].shape[0]
+                model.set_table(StateTable(torch.zeros(n, model.dim), **data["table"]))
+                sd["table.latents"] = sd["table.latents"].float()
+            model.load_state_dict(sd)
         except (KeyError, TypeError, RuntimeError, ValueError) as exc:
             raise ValueError(f"checkpoint {str(path)!r} does not match QuasimetricDistance: {exc}") from exc
         model.eval()
@@ -196,6 +263,129 @@ class QuasimetricDistance(nn.Module, Distance):
         if device is not None:
             model.to(device)
         return model
+
+
+class StateTable(nn.Module, _LatentSpace):
+    """A free latent per state and an IQE head of its own: the fitted embedding of the training
+    states, as Isomap keeps ``embedding_`` for its training points and ``transform``s new ones.
+
+    A :class:`QuasimetricDistance` with a table measures a pair of two table states by the
+    table and any other pair by its encoder. A graph whose neighbouring samples are many
+    transitions apart cannot be resolved state by state by an encoder; a table can, on the
+    states it holds (docs/quasimetric.md). States are matched exactly, in float32 (-0.0 as 0.0).
+
+    Parameters
+    ----------
+    states : array ``(n, state_dim)``
+    latent_dim, component_size, reduction :
+        The table's IQE head.
+
+    Shape:
+        ``rows(x)``: ``(..., state_dim)`` -> ``(...)``; ``latents``: ``(n, latent_dim)``.
+    """
+
+    def __init__(self, states, latent_dim=64, component_size=8, reduction="maxmean"):
+        super().__init__()
+        states = torch.as_tensor(states, dtype=torch.float32)
+        if states.ndim != 2 or len(states) == 0:
+            raise ValueError(f"states must be a non-empty (n, state_dim) array; got shape "
+                             f"{tuple(states.shape)}")
+        self.config = dict(
+            latent_dim=check_scalar(latent_dim, "latent_dim", numbers.Integral, low=2),
+            component_size=check_scalar(component_size, "component_size", numbers.Integral, low=1),
+            reduction=check_choice(reduction, "reduction", ("maxmean", "sum")))
+        self.dim = states.shape[1]
+        self.register_buffer("states", states + 0.0)  # -0.0 -> 0.0
+        self.latents = nn.Parameter(0.5 * torch.randn(len(states), latent_dim))
+        self.head = IQE(latent_dim, component_size, reduction)
+        self.log_scale = nn.Parameter(torch.zeros(()))
+        # sorted keys of the states (not saved: rebuilt from the states on load)
+        keys, order = torch.sort(_state_keys(self.states))
+        self.register_buffer("_keys", keys, persistent=False)
+        self.register_buffer("_order", order, persistent=False)
+
+        self._lookup = None  # numpy-side: state bytes -> row, built on first use
+
+    def _load_from_state_dict(self, *args, **kwargs):
+        super()._load_from_state_dict(*args, **kwargs)
+        self._keys, self._order = torch.sort(_state_keys(self.states))
+        self._lookup = None
+
+    def rows_numpy(self, X):
+        """:meth:`rows` for a numpy ``(n, state_dim)`` array, through a dict (a single query,
+        as DkNN acts, costs microseconds instead of a dozen small tensor operations)."""
+        if self._lookup is None:
+            S = np.ascontiguousarray(self.states.cpu().numpy())
+            self._lookup = {r.tobytes(): i for i, r in enumerate(S)}
+        X = np.ascontiguousarray(X, dtype=np.float32) + np.float32(0.0)  # -0.0 -> 0.0
+        return np.fromiter((self._lookup.get(r.tobytes(), -1) for r in X), np.int64, len(X))
+
+    def extra_repr(self):
+        return f"n={len(self.states)}, " + ", ".join(f"{k}={v!r}" for k, v in self.config.items())
+
+    @property
+    def device(self):
+        return self.states.device
+
+    def rows(self, x):
+        """Row of each state in the table, or -1. Shape: ``(..., state_dim)`` -> ``(...)``."""
+        if x.shape[-1] != self.dim:
+            raise ValueError(f"states must have {self.dim} features (the table's state "
+                             f"dimension); got shape {tuple(x.shape)}")
+        x = x.to(self.device, torch.float32) + 0.0
+        keys = _state_keys(x)
+        pos = torch.searchsorted(self._keys, keys).clamp(max=len(self._keys) - 1)
+        row = self._order[pos]
+        # keys can collide: the whole row must match
+        hit = (self._keys[pos] == keys) & (self.states[row] == x).all(-1)
+        return torch.where(hit, row, torch.full_like(row, -1))
+
+    def latents_numpy(self):
+        return self.latents.detach().double().cpu().numpy()
+
+
+def _state_keys(x):
+    """62-bit keys of float32 rows ``(..., d)`` -> ``(...)``: two polynomial hashes modulo
+    2^31 - 1 of the rows' 16-bit halves, in int64 arithmetic that cannot overflow (and so gives
+    the same keys on any device)."""
+    bits = x.contiguous().view(torch.int32).to(torch.int64) & 0xFFFFFFFF
+    m = 2 ** 31 - 1
+    h1 = torch.zeros(x.shape[:-1], dtype=torch.int64, device=x.device)
+    h2 = torch.zeros_like(h1)
+    for j in range(x.shape[-1]):
+        for half in (bits[..., j] & 0xFFFF, bits[..., j] >> 16):
+            h1 = (h1 * 65599 + half + 1) % m
+            h2 = (h2 * 92821 + half + 7) % m
+    return h1 * 2 ** 31 + h2
+
+
+class _StateSet:
+    """See :meth:`QuasimetricDistance.state_set`."""
+
+    def __init__(self, model, states):
+        self.model, self.Z = model, model.latents(states)
+        self.rows = model.table_rows(states)
+        self.T = model.table.latents_numpy() if model.table is not None else None
+
+    def pairs(self, q, t):
+        """Distances of the listed pairs ``states[q[p]] -> states[t[p]]`` -> ``(len(q),)``."""
+        q, t = np.asarray(q, np.int64), np.asarray(t, np.int64)
+        out = self.model.latent_pairs(self.Z, self.Z, q, t)
+        both = (self.rows[q] >= 0) & (self.rows[t] >= 0)
+        if both.any():
+            out[both] = self.model.table.latent_pairs(self.T, self.T, self.rows[q[both]],
+                                                      self.rows[t[both]])
+        return out
+
+    def pairwise(self, q, t):
+        """All distances ``states[q] -> states[t]`` -> ``(len(q), len(t))``."""
+        q, t = np.asarray(q, np.int64), np.asarray(t, np.int64)
+        D = self.model.latent_pairwise(self.Z[q], self.Z[t])
+        fq, ft = self.rows[q] >= 0, self.rows[t] >= 0
+        if fq.any() and ft.any():
+            D[np.ix_(fq, ft)] = self.model.table.latent_pairwise(self.T[self.rows[q[fq]]],
+                                                                 self.T[self.rows[t[ft]]])
+        return D
 
 
 def load(path, device=None):

@@ -220,3 +220,65 @@ class PairData:
             finite = np.isfinite(np.take_along_axis(d, order, 1))
             out.append((nodes, order, finite))
         return out
+
+
+class TablePairs:
+    """Pairs among all training states, for a free latent per training state (``table=True``).
+
+    Validation sources are table states too: only the pairs of the ``pairs`` split (and the
+    pairs among its sources, which measure asymmetry) are never drawn, so that split is unseen
+    pairs of training states. Each step draws a grid of ``n_src`` pool rows x ``n_dst`` random
+    destinations, its reverse (``n_dst`` random sources x ``n_src`` pool columns, from Dijkstra
+    on the reversed graph), so that every state meets far partners in both roles, and local
+    pairs of random training states.
+    """
+
+    def __init__(self, data, rng, pool, k_local):
+        self.data, self.nodes = data, data.train_nodes
+        g = data.gd.graph
+        self._transposed = (data._transposed if data._transposed is not None
+                            else g.adjacency_.T.tocsr())
+        self.pos = np.full(data.n, -1, np.int64)  # node -> table row
+        self.pos[self.nodes] = np.arange(len(self.nodes))
+        # the local pairs of every training state: the fit's table plus the validation sources'
+        vd, vj = local_table(data.gd, data.val_src, ~data.held, max(1, data.k_local))
+        order = np.argsort(np.concatenate([data.train_src, data.val_src]), kind="stable")
+        self.local_d = np.concatenate([data.local_d, vd])[order]
+        self.local_j = np.concatenate([data.local_j, vj])[order]
+        # excluded pairs: one row of destinations per validation source
+        self._vrow = np.full(data.n, -1, np.int64)
+        self._vrow[data.val_src] = np.arange(len(data.val_src))
+        self._excluded = np.zeros((len(data.val_src), data.n), bool)
+        if len(data.val_src):
+            sp = data.splits["pairs"]
+            self._excluded[self._vrow[sp["src"]], sp["dst"]] = True
+            self._excluded[:, data.val_src] = True
+        self.pool = min(pool, len(self.nodes))
+        self.src = rng.choice(self.nodes, self.pool, replace=False)
+        self.rows = _rows(g.adjacency_, self.src)[:, self.nodes].astype(np.float32)
+        self.dst = rng.choice(self.nodes, self.pool, replace=False)
+        self.cols = _rows(self._transposed, self.dst)[:, self.nodes].astype(np.float32)
+
+    def refresh(self, rng, count):
+        """Replace ``count`` pool rows and ``count`` pool columns."""
+        slots = rng.choice(self.pool, min(count, self.pool), replace=False)
+        self.src[slots] = rng.choice(self.nodes, len(slots))
+        self.rows[slots] = _rows(self.data.gd.graph.adjacency_, self.src[slots])[:, self.nodes]
+        self.dst[slots] = rng.choice(self.nodes, len(slots))
+        self.cols[slots] = _rows(self._transposed, self.dst[slots])[:, self.nodes]
+
+    def batch(self, rng, n_src, n_dst, n_local):
+        """Table rows of sources and destinations, and their distances (float64)."""
+        r, c = rng.integers(self.pool, size=n_src), rng.integers(len(self.nodes), size=n_dst)
+        s1, t1, d1 = np.repeat(self.src[r], n_dst), np.tile(self.nodes[c], n_src), self.rows[np.ix_(r, c)]
+        r, c = rng.integers(self.pool, size=n_src), rng.integers(len(self.nodes), size=n_dst)
+        s2, t2, d2 = np.tile(self.nodes[c], n_src), np.repeat(self.dst[r], n_dst), self.cols[np.ix_(r, c)]
+        i = rng.integers(len(self.nodes), size=n_local)
+        j = rng.integers(self.local_j.shape[1], size=n_local)
+        ok = self.local_j[i, j] >= 0
+        s3, t3, d3 = self.nodes[i[ok]], self.local_j[i, j][ok], self.local_d[i, j][ok]
+        s, t = np.concatenate([s1, s2, s3]), np.concatenate([t1, t2, t3])
+        d = np.concatenate([d1.ravel(), d2.ravel(), d3]).astype(np.float64)
+        v = self._vrow[s]
+        keep = (s != t) & ~((v >= 0) & self._excluded[np.maximum(v, 0), t])
+        return self.pos[s[keep]], self.pos[t[keep]], d[keep]

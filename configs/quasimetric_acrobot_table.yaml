@@ -1,0 +1,21 @@
+# The neural quasimetric on Acrobot with a state table: a 64-coordinate encoder for 4 minutes,
+# then a free latent per training state for 6 minutes (docs/quasimetric.md, "The state table").
+# Every key is a field of tsdl_torch.config.QuasimetricJobConfig.
+env: acrobot
+n_episodes: 100
+seed: 0
+epsilon: 0.13
+head: iqe
+latent_dim: 64
+hidden: 256
+n_layers: 3
+loss: log
+steps: 100000
+time_limit: 240
+table: true
+table_dim: 64
+table_steps: 100000
+table_time_limit: 360
+eval_every: 500
+threads: 2
+dknn_test_episodes: 10
