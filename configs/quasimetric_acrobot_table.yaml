@@ -1,12 +1,13 @@
-# The neural quasimetric on Acrobot with a state table: a 64-coordinate encoder for 4 minutes,
-# then a free latent per training state for 6 minutes (docs/quasimetric.md, "The state table").
+# The neural quasimetric on Acrobot with a state table: the default encoder for 4 minutes, then
+# a 64-coordinate latent per training state for 6 minutes (docs/quasimetric.md, "The state
+# table"). k-nearest search and DkNN use the encoder, as without the table.
 # Every key is a field of tsdl_torch.config.QuasimetricJobConfig.
 env: acrobot
 n_episodes: 100
 seed: 0
 epsilon: 0.13
 head: iqe
-latent_dim: 64
+latent_dim: 256
 hidden: 256
 n_layers: 3
 loss: log
@@ -16,6 +17,6 @@ table: true
 table_dim: 64
 table_steps: 100000
 table_time_limit: 360
-eval_every: 500
+eval_every: 1000  # evaluations take time from the table's 6 minutes
 threads: 2
 dknn_test_episodes: 10

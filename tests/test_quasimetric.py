@@ -472,7 +472,7 @@ def test_shipped_quasimetric_configs_load():
     from tsdl_torch.config import QuasimetricJobConfig, load_config
     root = Path(__file__).parents[1] / "configs"
     cfg = load_config(QuasimetricJobConfig, root / "quasimetric_acrobot_table.yaml")
-    assert cfg.table and cfg.latent_dim == cfg.table_dim == 64
+    assert cfg.table and cfg.table_dim == 64
     assert not load_config(QuasimetricJobConfig, root / "quasimetric_acrobot.yaml").table
 
 
@@ -489,3 +489,15 @@ def test_training_script_with_a_table_saves_it(tmp_path):
     model = T.load(tmp_path / "t" / "model.pt")
     assert model.table is not None and model.table.config["latent_dim"] == 16
     assert model.checkpoint_extra_["metrics"]["table_step"] == 20
+
+
+def test_table_fit_without_evaluation_holds_every_state_and_a_refit_drops_it():
+    batch = one_way_chain()
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    m = QuasimetricDistance(1, latent_dim=16, hidden=16)
+    kw = dict(steps=20, evaluate=False, local_pairs=16, global_dests=8, source_pool=8,
+              progress=False)
+    m.fit(gd, batch, table=True, table_steps=20, table_dim=8, table_dests=8, table_refresh=0, **kw)
+    assert m.fit_history_ == [] and len(m.table.states) == gd.graph.n_nodes
+    m.fit(gd, batch, **kw)
+    assert m.table is None

@@ -79,6 +79,10 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
     pool is measured against. On the CPU the IQE head runs through compiled kernels (numba),
     for inference and, with its gradient, for training.
 
+    An optional :class:`StateTable` (``fit(..., table=True)`` or :meth:`set_table`) measures
+    pairs of two states it holds, more finely than the encoder can; every other pair, and every
+    k-nearest search, stays the encoder's.
+
     Parameters
     ----------
     state_dim : int
@@ -341,6 +345,7 @@ class StateTable(nn.Module, _LatentSpace):
         return torch.where(hit, row, torch.full_like(row, -1))
 
     def latents_numpy(self):
+        """The table's latents as a float64 numpy array ``(n, latent_dim)``."""
         return self.latents.detach().double().cpu().numpy()
 
 

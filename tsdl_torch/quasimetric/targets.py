@@ -279,6 +279,8 @@ class TablePairs:
         s3, t3, d3 = self.nodes[i[ok]], self.local_j[i, j][ok], self.local_d[i, j][ok]
         s, t = np.concatenate([s1, s2, s3]), np.concatenate([t1, t2, t3])
         d = np.concatenate([d1.ravel(), d2.ravel(), d3]).astype(np.float64)
-        v = self._vrow[s]
-        keep = (s != t) & ~((v >= 0) & self._excluded[np.maximum(v, 0), t])
+        keep = s != t
+        if len(self._excluded):
+            v = self._vrow[s]
+            keep &= ~((v >= 0) & self._excluded[np.maximum(v, 0), t])
         return self.pos[s[keep]], self.pos[t[keep]], d[keep]
