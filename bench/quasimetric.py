@@ -47,6 +47,13 @@ def fit_head(head, tr, gd, minutes, train_kw, model_kw, log):
     return model, model.fit_history_[-1], secs
 
 
+def checkpoint_mb(model):
+    """Size of the model's checkpoint file, in MB."""
+    with tempfile.TemporaryDirectory() as tmp:
+        model.save(Path(tmp) / "m.pt")
+        return os.path.getsize(Path(tmp) / "m.pt") / 2**20
+
+
 def landmark_baseline(gd, tr, data):
     """The landmark extension on the trajectory split: a graph without the held-out episodes."""
     keep = data.sample_keep
@@ -83,9 +90,7 @@ def dknn_compare(env, n_episodes, epsilon, model_kw, train_kw, minutes, seeds, t
             res = T.evaluate(model, env, test_episodes, seed=10_000 + seed)
             out[name] = dict(mean=res["mean"], std=res["std"], fit_seconds=fit_s,
                              ms_per_step=1000 * res["seconds_per_step"])
-        with tempfile.TemporaryDirectory() as tmp:
-            q.save(Path(tmp) / "m.pt")
-            out["checkpoint_mb"] = os.path.getsize(Path(tmp) / "m.pt") / 2**20
+        out["checkpoint_mb"] = checkpoint_mb(q)
         # pool search recall against the exhaustive search, on sampled sample states
         rng = np.random.default_rng(seed)
         samples = np.flatnonzero(tr.actions == 0)
@@ -155,9 +160,7 @@ def main():
     for head in a.heads:
         model, last, secs = fit_head(head, tr, gd, a.minutes, train_kw, model_kw, log)
         data = model.pair_data_
-        with tempfile.TemporaryDirectory() as tmp:
-            model.save(Path(tmp) / "m.pt")
-            mb = os.path.getsize(Path(tmp) / "m.pt") / 2**20
+        mb = checkpoint_mb(model)
         results["heads"][head] = dict(seconds=secs, steps=last["step"], final=last, checkpoint_mb=mb,
                                       precision=model.fit_precision_,
                                       curve=[{k: h[k] for k in ("seconds", "pairs/median_rel_error",

@@ -369,14 +369,15 @@ def test_pairs_of_table_states_go_through_the_table_and_others_through_the_encod
     np.testing.assert_array_equal(m.pairwise(X, X), enc)
 
 
-def test_state_keys_tell_close_rows_apart():
-    from tsdl_torch.quasimetric.model import _state_keys
+def test_table_lookup_tells_close_rows_apart():
+    from tsdl_torch.quasimetric import StateTable
     x = torch.as_tensor(np.random.default_rng(0).normal(size=(20000, 4)), dtype=torch.float32)
     near = x.clone()
     near[:, 2] = torch.nextafter(near[:, 2], torch.tensor(np.inf))  # one ulp away
-    keys = _state_keys(torch.cat([x, near]))
-    assert len(torch.unique(keys)) == 40000 and (keys >= 0).all()
-    torch.testing.assert_close(_state_keys(x.clone()), keys[:20000], rtol=0, atol=0)
+    table = StateTable(x, latent_dim=8)
+    np.testing.assert_array_equal(table.rows(torch.cat([x, near])),
+                                  np.r_[np.arange(20000), -np.ones(20000)])
+    assert table.rows(x.reshape(100, 200, 4)).shape == (100, 200)  # leading axes kept
 
 
 def test_save_load_round_trip_keeps_the_table(tmp_path):

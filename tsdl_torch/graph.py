@@ -140,13 +140,26 @@ class TSDLGraph:
         """Node index of each row of ``X`` that is an observed state, ``-1`` for novel rows."""
         X = check_states(X, "X", dim=self.states_.shape[1])
         if self._lookup is None:
-            keys = _row_keys(self.observed_states_)
-            order = np.argsort(keys)
-            self._lookup = keys[order], self.observed_nodes_[order]
-        keys, nodes = self._lookup
+            self._lookup = RowLookup(self.observed_states_, self.observed_nodes_)
+        return self._lookup(X)
+
+
+class RowLookup:
+    """Exact lookup of whole rows: ``RowLookup(rows, ids)(X)`` is the id of each row of ``X``
+    found among ``rows``, ``-1`` elsewhere (sorted byte keys and one binary search, so a batch
+    of queries costs no Python loop)."""
+
+    def __init__(self, rows, ids):
+        keys = _row_keys(rows)
+        order = np.argsort(keys)
+        self._keys, self._ids = keys[order], np.asarray(ids)[order]
+
+    def __call__(self, X):
+        if len(self._keys) == 0:
+            return np.full(len(X), -1, np.int64)
         q = _row_keys(X)
-        pos = np.minimum(np.searchsorted(keys, q), len(keys) - 1)
-        return np.where(keys[pos] == q, nodes[pos], -1)
+        pos = np.minimum(np.searchsorted(self._keys, q), len(self._keys) - 1)
+        return np.where(self._keys[pos] == q, self._ids[pos], -1)
 
 
 def _norms(v):

@@ -222,9 +222,7 @@ def _fit_table(model, data, rng, states, cfg, d_hi, step0, seconds0, writer, pro
     with torch.no_grad():  # start the scale at the typical distance of the random latents
         i, j, d = pairs.batch(rng, 8, 256, 0)
         pred = table.latent_distance(table.latents[i], table.latents[j]).cpu().numpy()
-        ok = np.isfinite(d) & (pred > 0)
-        if ok.any():
-            table.log_scale.fill_(float(np.log(np.median(d[ok]) / np.median(pred[ok]))))
+        table.log_scale.data += _log_ratio(d, pred)
     opt = torch.optim.Adam(table.parameters(), lr=cfg.table_lr)
     # the encoder stage's schedule (cosine to lr / 20), over the table's steps or time budget
     tcfg = dataclasses.replace(cfg, steps=cfg.table_steps, time_limit=cfg.table_time_limit,
@@ -279,10 +277,14 @@ def _init_scale(model, data, rng, states, cfg):
     s, t, d = data.global_batch(rng, 8, 256)
     with torch.no_grad():
         pred = model(states[s][:, None], states[t][None]).cpu().numpy().ravel()
-    d = d.ravel()
-    ok = np.isfinite(d) & (pred > 0)
-    if ok.any():
-        model.log_scale.data += float(np.log(np.median(d[ok]) / np.median(pred[ok])))
+    model.log_scale.data += _log_ratio(d.ravel(), pred)
+
+
+def _log_ratio(true, pred):
+    """log(median true / median predicted) over the finite pairs: the log-scale correction
+    that starts a fit at the typical target distance (0 when there is none)."""
+    ok = np.isfinite(true) & (pred > 0)
+    return float(np.log(np.median(true[ok]) / np.median(pred[ok]))) if ok.any() else 0.0
 
 
 def _step(model, data, rng, states, cfg, d_hi, device, precision):
@@ -360,7 +362,7 @@ def evaluate_model(model, data, cfg, d_hi):
     rows = np.full((len(r), data.n), np.inf)
     rows[:, data.train_nodes] = data.pool_rows[r]
     out["seen/knn_recall_exhaustive"] = _knn_recall(
-        model, ss, data, data.pool_src[r], data._true_knn(data.pool_src[r], rows, data.knn_k),
+        model, ss, data, data.pool_src[r], data.true_knn(data.pool_src[r], rows, data.knn_k),
         pooled=False)[1]
     # triangle inequality on random triples, asymmetry error among the validation sources
     x, y, z = (rng.integers(len(ss.Z), size=2000) for _ in range(3))
@@ -378,7 +380,7 @@ def evaluate_model(model, data, cfg, d_hi):
 
 def _knn_recall(model, ss, data, src, truth, pooled=True):
     """Recall of the true k nearest training samples (per action) of the states ``src``:
-    (through the pool search, exhaustive over all samples); ``truth`` from ``_true_knn``. Both
+    (through the pool search, exhaustive over all samples); ``truth`` from ``true_knn``. Both
     are the k-nearest index's, which searches with the encoder even where a table is set."""
     states = data.gd.graph.states_
     k = data.knn_k

@@ -10,6 +10,7 @@ from torch import nn
 from .._checks import check_choice, check_scalar
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..distances import Distance, NeighborIndex, _check_k
+from ..graph import RowLookup
 from . import _kernels
 from .heads import HEADS, IQE
 
@@ -177,7 +178,8 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
         d = self.latent_distance(self.encode(x), self.encode(y))
         if self.table is None:
             return d
-        rx, ry = torch.broadcast_tensors(self.table.rows(x), self.table.rows(y))
+        rx, ry = (torch.as_tensor(self.table.rows(v), device=d.device) for v in (x, y))
+        rx, ry = torch.broadcast_tensors(rx, ry)
         both = (rx >= 0) & (ry >= 0)  # pairs of table states: the table's distance
         T = self.table.latents
         return torch.where(both, self.table.latent_distance(T[rx.clamp(min=0)],
@@ -198,23 +200,12 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
         X = self._states(X, "X")
         if self.table is None:
             return np.full(len(X), -1, np.int64)
-        return self.table.rows_numpy(X)
+        return self.table.rows(X)
 
     def pairwise(self, X, Y):
         X, Y = self._states(X, "X"), self._states(Y, "Y")
-        rx, ry = self.table_rows(X), self.table_rows(Y)
-        fx, fy = rx >= 0, ry >= 0
-        if not (fx.any() and fy.any()):
-            return self.latent_pairwise(self.latents(X), self.latents(Y))
-        # pairs of table states through the table; the rest through the encoder
-        D = np.empty((len(X), len(Y)))
-        T = self.table.latents_numpy()
-        D[np.ix_(fx, fy)] = self.table.latent_pairwise(T[rx[fx]], T[ry[fy]])
-        if not fx.all():
-            D[~fx] = self.latent_pairwise(self.latents(X[~fx]), self.latents(Y))
-        if not fy.all():
-            D[np.ix_(fx, ~fy)] = self.latent_pairwise(self.latents(X[fx]), self.latents(Y[~fy]))
-        return D
+        return _routed_pairwise(self, self.latents(X), self.latents(Y), self.table_rows(X),
+                                self.table_rows(Y))
 
     def state_set(self, states):
         """Distances among a fixed set of ``states`` ``(n, d)``, each encoded (or looked up)
@@ -303,26 +294,11 @@ class StateTable(nn.Module, _LatentSpace):
         self.latents = nn.Parameter(0.5 * torch.randn(len(states), latent_dim))
         self.head = IQE(latent_dim, component_size, reduction)
         self.log_scale = nn.Parameter(torch.zeros(()))
-        # sorted keys of the states (not saved: rebuilt from the states on load)
-        keys, order = torch.sort(_state_keys(self.states))
-        self.register_buffer("_keys", keys, persistent=False)
-        self.register_buffer("_order", order, persistent=False)
-
-        self._lookup = None  # numpy-side: state bytes -> row, built on first use
+        self._lookup = None  # the graph's exact row lookup, built on first use
 
     def _load_from_state_dict(self, *args, **kwargs):
         super()._load_from_state_dict(*args, **kwargs)
-        self._keys, self._order = torch.sort(_state_keys(self.states))
         self._lookup = None
-
-    def rows_numpy(self, X):
-        """:meth:`rows` for a numpy ``(n, state_dim)`` array, through a dict (a single query,
-        as DkNN acts, costs microseconds instead of a dozen small tensor operations)."""
-        if self._lookup is None:
-            S = np.ascontiguousarray(self.states.cpu().numpy())
-            self._lookup = {r.tobytes(): i for i, r in enumerate(S)}
-        X = np.ascontiguousarray(X, dtype=np.float32) + np.float32(0.0)  # -0.0 -> 0.0
-        return np.fromiter((self._lookup.get(r.tobytes(), -1) for r in X), np.int64, len(X))
 
     def extra_repr(self):
         return f"n={len(self.states)}, " + ", ".join(f"{k}={v!r}" for k, v in self.config.items())
@@ -331,37 +307,23 @@ class StateTable(nn.Module, _LatentSpace):
     def device(self):
         return self.states.device
 
-    def rows(self, x):
-        """Row of each state in the table, or -1. Shape: ``(..., state_dim)`` -> ``(...)``."""
-        if x.shape[-1] != self.dim:
+    def rows(self, X):
+        """Row of each state in the table, or -1, matched in float32 (the table's precision).
+        Shape: numpy or torch ``(..., state_dim)`` -> numpy ``(...)``."""
+        if torch.is_tensor(X):
+            X = X.detach().cpu().numpy()
+        X = np.asarray(X)
+        if X.shape[-1] != self.dim:
             raise ValueError(f"states must have {self.dim} features (the table's state "
-                             f"dimension); got shape {tuple(x.shape)}")
-        x = x.to(self.device, torch.float32) + 0.0
-        keys = _state_keys(x)
-        pos = torch.searchsorted(self._keys, keys).clamp(max=len(self._keys) - 1)
-        row = self._order[pos]
-        # keys can collide: the whole row must match
-        hit = (self._keys[pos] == keys) & (self.states[row] == x).all(-1)
-        return torch.where(hit, row, torch.full_like(row, -1))
+                             f"dimension); got shape {tuple(X.shape)}")
+        if self._lookup is None:
+            self._lookup = RowLookup(self.states.cpu().numpy(), np.arange(len(self.states)))
+        flat = X.reshape(-1, self.dim).astype(np.float32)
+        return self._lookup(flat).reshape(X.shape[:-1])
 
     def latents_numpy(self):
         """The table's latents as a float64 numpy array ``(n, latent_dim)``."""
         return self.latents.detach().double().cpu().numpy()
-
-
-def _state_keys(x):
-    """62-bit keys of float32 rows ``(..., d)`` -> ``(...)``: two polynomial hashes modulo
-    2^31 - 1 of the rows' 16-bit halves, in int64 arithmetic that cannot overflow (and so gives
-    the same keys on any device)."""
-    bits = x.contiguous().view(torch.int32).to(torch.int64) & 0xFFFFFFFF
-    m = 2 ** 31 - 1
-    h1 = torch.zeros(x.shape[:-1], dtype=torch.int64, device=x.device)
-    h2 = torch.zeros_like(h1)
-    for j in range(x.shape[-1]):
-        for half in (bits[..., j] & 0xFFFF, bits[..., j] >> 16):
-            h1 = (h1 * 65599 + half + 1) % m
-            h2 = (h2 * 92821 + half + 7) % m
-    return h1 * 2 ** 31 + h2
 
 
 class _StateSet:
@@ -385,12 +347,25 @@ class _StateSet:
     def pairwise(self, q, t):
         """All distances ``states[q] -> states[t]`` -> ``(len(q), len(t))``."""
         q, t = np.asarray(q, np.int64), np.asarray(t, np.int64)
-        D = self.model.latent_pairwise(self.Z[q], self.Z[t])
-        fq, ft = self.rows[q] >= 0, self.rows[t] >= 0
-        if fq.any() and ft.any():
-            D[np.ix_(fq, ft)] = self.model.table.latent_pairwise(self.T[self.rows[q[fq]]],
-                                                                 self.T[self.rows[t[ft]]])
-        return D
+        return _routed_pairwise(self.model, self.Z[q], self.Z[t], self.rows[q], self.rows[t],
+                                self.T)
+
+
+def _routed_pairwise(model, ZX, ZY, rx, ry, T=None):
+    """Distances between two sets of states given their encoder latents ``ZX``, ``ZY`` and
+    their table rows ``rx``, ``ry`` (-1 off the table): the block of table states through the
+    table, every other entry through the encoder, each computed once."""
+    fx, fy = rx >= 0, ry >= 0
+    if not (fx.any() and fy.any()):
+        return model.latent_pairwise(ZX, ZY)
+    T = model.table.latents_numpy() if T is None else T
+    D = np.empty((len(ZX), len(ZY)))
+    D[np.ix_(fx, fy)] = model.table.latent_pairwise(T[rx[fx]], T[ry[fy]])
+    if not fx.all():
+        D[~fx] = model.latent_pairwise(ZX[~fx], ZY)
+    if not fy.all():
+        D[np.ix_(fx, ~fy)] = model.latent_pairwise(ZX[fx], ZY[~fy])
+    return D
 
 
 def load(path, device=None):

@@ -186,7 +186,7 @@ class PairData:
         vv = val_rows[:, self.val_src]
         self.asym = (self.val_src, vv)
         self.knn_k = k
-        self.knn_truth = {name: self._true_knn(src, rows, k) for name, (src, rows) in
+        self.knn_truth = {name: self.true_knn(src, rows, k) for name, (src, rows) in
                           self.knn_queries.items()}
 
     def _split(self, rng, src, rows, dst_pool, n_dst, target_mask):
@@ -212,7 +212,9 @@ class PairData:
             groups.append(np.unique(g.sample_nodes_[keep]))
         return groups
 
-    def _true_knn(self, src, rows, k):
+    def true_knn(self, src, rows, k):
+        """Per action group: (target nodes, each source's k nearest of them by ``rows``, which
+        of those are finite)."""
         out = []
         for nodes in self.knn_groups():
             d = rows[:, nodes]
