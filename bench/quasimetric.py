@@ -140,6 +140,9 @@ def main():
     p.add_argument("--save", metavar="PT", help="save the last head's fitted model here")
     p.add_argument("train", nargs="*", metavar="key=value", help="TrainConfig overrides")
     a = p.parse_args()
+    # argparse hands overrides written after --heads to --heads: give them back
+    a.train += [h for h in a.heads if "=" in h]
+    a.heads = [h for h in a.heads if "=" not in h]
     if a.replot:
         plot_curves(json.loads(Path(a.replot).read_text()), a.plot)
         return
