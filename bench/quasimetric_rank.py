@@ -24,7 +24,7 @@ import torch
 
 import tsdl_torch as T
 from tsdl_torch.config import TrainConfig
-from tsdl_torch.quasimetric.fit import _step, evaluate_model
+from tsdl_torch.quasimetric.fit import _step, evaluate_model, hinge_level, topk_hits
 from tsdl_torch.quasimetric.targets import PairData
 
 SHOW = ("pairs/median_rel_error", "pairs/spearman", "pairs/knn_recall_exhaustive",
@@ -68,11 +68,8 @@ def rank_profile(model, data, k=5):
         ranks.append(np.take_along_axis(np.argsort(np.argsort(P, 1), 1), order, 1)[finite.all(1)])
         dists.append(np.take_along_axis(rows[:, nodes], order, 1))
         L = (((states[src, None] - states[None, nodes]) / std) ** 2).sum(-1)
-        l2 = np.argsort(L, 1)[:, :k]
-        for r in range(len(src)):
-            t = set(order[r][finite[r]].tolist())
-            l2_hits += len(t & set(l2[r].tolist()))
-            total += len(t)
+        h, n = topk_hits(order, finite, np.argsort(L, 1)[:, :k])
+        l2_hits, total = l2_hits + h, total + n
     ranks = np.concatenate(ranks)
     d = np.concatenate(dists)
     print(f"true {k} nearest samples (per action), median distance: "
@@ -112,8 +109,7 @@ def main(argv=None):
     model.set_table(None)
     data.refresh_pool(rng, a.fixed_pool or cfg.source_pool)
     states = torch.as_tensor(gd.graph.states_, dtype=torch.float32)
-    finite = np.isfinite(data.pool_rows)
-    d_hi = float(data.pool_rows[finite].max())
+    d_hi = hinge_level(data)  # as fit sets it
 
     def show(tag):
         m = evaluate_model(model, data, cfg, d_hi)

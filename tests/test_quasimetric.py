@@ -502,3 +502,28 @@ def test_table_fit_without_evaluation_holds_every_state_and_a_refit_drops_it():
     assert m.fit_history_ == [] and len(m.table.states) == gd.graph.n_nodes
     m.fit(gd, batch, **kw)
     assert m.table is None
+
+
+def test_table_stage_evaluations_reuse_the_frozen_encoder_metrics():
+    fit_module = importlib.import_module("tsdl_torch.quasimetric.fit")
+    torch.manual_seed(0)
+    batch = one_way_chain()
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    from tsdl_torch.config import TrainConfig
+    m = QuasimetricDistance(1, latent_dim=32, hidden=64, n_layers=2)
+    cfg = TrainConfig(steps=40, warmup=5, eval_every=40, local_pairs=64, global_sources=8,
+                        global_dests=32, source_pool=16, holdout=0.0, eval_sources=5,
+                        eval_dests=16, table=True, table_steps=40, table_dim=16, table_dests=16)
+    m.fit(gd, batch, cfg=cfg, progress=False)
+    data = m.pair_data_
+    d_hi = fit_module.hinge_level(data)
+    fresh = fit_module.evaluate_model(m, data, cfg, d_hi)
+    frozen = {}
+    first = fit_module.evaluate_model(m, data, cfg, d_hi, frozen)
+    assert set(frozen) == {"Z", "knn"} and "pairs/knn_recall" in frozen["knn"]
+    frozen["knn"] = {k: -1.0 for k in frozen["knn"]}  # a second call must read them back
+    again = fit_module.evaluate_model(m, data, cfg, d_hi, frozen)
+    np.testing.assert_equal(first, fresh)  # (NaN equal to NaN)
+    assert all(again[k] == -1.0 for k in frozen["knn"])
+    np.testing.assert_equal({k: v for k, v in again.items() if k not in frozen["knn"]},
+                            {k: v for k, v in fresh.items() if k not in frozen["knn"]})

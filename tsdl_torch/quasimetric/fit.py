@@ -14,6 +14,7 @@ from scipy.stats import spearmanr
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..config import TrainConfig, make_config
 from ..distances import GraphDistance
+from .model import _StateSet
 from .targets import PairData
 
 
@@ -109,7 +110,6 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
     sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda s: lr_factor(s, cfg, clock[0]))
     ckpt = Path(run_dir) / "checkpoint.pt" if run_dir is not None else None
     history, best, start = [], math.inf, 0
-    finite_all = data.local_d[np.isfinite(data.local_d)]
 
     if resume and ckpt is not None and ckpt.exists():
         state = load_checkpoint(ckpt, "QuasimetricTraining", map_location=device)
@@ -138,9 +138,7 @@ def fit(model, graph_distance, transitions=None, cfg=None, *, writer=None, run_d
         model.set_normalization(graph_distance.graph.states_[data.train_nodes])
         data.refresh_pool(rng, cfg.source_pool)
         _init_scale(model, data, rng, states, cfg)
-        # the hinge level for unreachable pairs: the largest finite distance seen at the start
-        d_hi = float(max(np.nanmax(np.where(np.isfinite(data.pool_rows), data.pool_rows, np.nan)),
-                         finite_all.max() if len(finite_all) else 1.0))
+        d_hi = hinge_level(data)
 
     from tqdm.auto import tqdm
     bar = tqdm(total=cfg.steps, initial=start, desc="fit quasimetric", disable=not progress)
@@ -228,6 +226,7 @@ def _fit_table(model, data, rng, states, cfg, d_hi, step0, seconds0, writer, pro
     tcfg = dataclasses.replace(cfg, steps=cfg.table_steps, time_limit=cfg.table_time_limit,
                                warmup=0)
     history = []
+    frozen = {}  # the encoder does not change in this stage: its latents and kNN metrics once
     bar = tqdm(total=cfg.table_steps, desc="fit table", disable=not progress)
     t0 = time.perf_counter()
     for step in range(1, cfg.table_steps + 1):
@@ -252,7 +251,7 @@ def _fit_table(model, data, rng, states, cfg, d_hi, step0, seconds0, writer, pro
         if cfg.evaluate and (step % cfg.eval_every == 0 or step == cfg.table_steps or out_of_time):
             # a copy, rounded to float16 as the checkpoint keeps it; training goes on unrounded
             model.set_table(copy.deepcopy(table))
-            metrics = evaluate_model(model, data, cfg, d_hi)
+            metrics = evaluate_model(model, data, cfg, d_hi, frozen)
             metrics.update(step=step0 + step, table_step=step,
                            seconds=seconds0 + time.perf_counter() - t0)
             history.append(metrics)
@@ -263,6 +262,14 @@ def _fit_table(model, data, rng, states, cfg, d_hi, step0, seconds0, writer, pro
     bar.close()
     model.set_table(table)
     return history
+
+
+def hinge_level(data):
+    """The hinge level for unreachable pairs: the largest finite distance among the pool rows
+    and the local pairs of ``data`` (a :class:`PairData` with its pool filled)."""
+    rows = data.pool_rows[np.isfinite(data.pool_rows)]
+    local = data.local_d[np.isfinite(data.local_d)]
+    return float(max(rows.max() if len(rows) else -np.inf, local.max() if len(local) else 1.0))
 
 
 def _log_metrics(writer, metrics):
@@ -330,10 +337,17 @@ def median_rel_error(pred, true):
 
 
 @torch.no_grad()
-def evaluate_model(model, data, cfg, d_hi):
-    """Held-out metrics on both splits (prefixes ``pairs/`` and ``trajectories/``)."""
+def evaluate_model(model, data, cfg, d_hi, frozen=None):
+    """Held-out metrics on both splits (prefixes ``pairs/`` and ``trajectories/``).
+
+    ``frozen``: a dict kept across the evaluations of a stage that trains only the table. The
+    encoder's latents and its k-nearest recalls (search never uses the table) are computed at
+    the first call and read back from it at the others."""
     model.eval()
-    ss = model.state_set(data.gd.graph.states_)  # pairs of table states through the table
+    frozen = {} if frozen is None else frozen
+    # pairs of table states through the table
+    ss = _StateSet(model, data.gd.graph.states_, frozen.get("Z"))
+    frozen["Z"] = ss.Z
     out = {}
     for name, sp in data.splits.items():
         pred = ss.pairs(sp["src"], sp["dst"])
@@ -347,8 +361,6 @@ def evaluate_model(model, data, cfg, d_hi):
         out[f"{name}/unreachable"] = int((~fin).sum())
         if (~fin).any():
             out[f"{name}/unreachable_above_max"] = float((pred[~fin] > d_hi).mean())
-        out[f"{name}/knn_recall"], out[f"{name}/knn_recall_exhaustive"] = _knn_recall(
-            model, ss, data, data.knn_queries[name][0], data.knn_truth[name])
     out["loss/val"] = out["pairs/loss"]
     # the same error on rows the fit trains on (random destinations): near the held-out error
     # the fit is underfitting, far below it overfitting its sources
@@ -358,12 +370,9 @@ def evaluate_model(model, data, cfg, d_hi):
     out["seen/median_rel_error"] = median_rel_error(
         ss.pairwise(data.pool_src[r], data.train_nodes[c]),
         data.pool_rows[np.ix_(r, c)].astype(np.float64))
-    # and the k-nearest recall of those sources, whose near pairs the fit trains on
-    rows = np.full((len(r), data.n), np.inf)
-    rows[:, data.train_nodes] = data.pool_rows[r]
-    out["seen/knn_recall_exhaustive"] = _knn_recall(
-        model, ss, data, data.pool_src[r], data.true_knn(data.pool_src[r], rows, data.knn_k),
-        pooled=False)[1]
+    if "knn" not in frozen:
+        frozen["knn"] = _knn_metrics(model, ss, data, r)
+    out.update(frozen["knn"])
     # triangle inequality on random triples, asymmetry error among the validation sources
     x, y, z = (rng.integers(len(ss.Z), size=2000) for _ in range(3))
     dxy, dyz, dxz = (ss.pairs(a, b) for a, b in ((x, y), (y, z), (x, z)))
@@ -376,6 +385,28 @@ def evaluate_model(model, data, cfg, d_hi):
         err = (P - P.T)[both] - (vv[both] - vv.T[both])
         out["asymmetry_error"] = float(np.abs(err).mean())
     return {k: float(v) for k, v in out.items()}  # plain floats: checkpoints load weights_only
+
+
+def _knn_metrics(model, ss, data, r):
+    """The k-nearest recalls of both splits, and of the pool sources ``r`` (whose near pairs
+    the fit trains on)."""
+    out = {}
+    for name in data.splits:
+        out[f"{name}/knn_recall"], out[f"{name}/knn_recall_exhaustive"] = _knn_recall(
+            model, ss, data, data.knn_queries[name][0], data.knn_truth[name])
+    rows = np.full((len(r), data.n), np.inf)
+    rows[:, data.train_nodes] = data.pool_rows[r]
+    out["seen/knn_recall_exhaustive"] = _knn_recall(
+        model, ss, data, data.pool_src[r], data.true_knn(data.pool_src[r], rows, data.knn_k),
+        pooled=False)[1]
+    return out
+
+
+def topk_hits(true_order, finite, found):
+    """How many of each row's finite true neighbours (``true_order[finite]``) are among the
+    ids ``found`` of that row, summed over rows: ``(hits, true neighbours)``."""
+    hit = (true_order[:, :, None] == found[:, None, :]).any(-1) & finite
+    return int(hit.sum()), int(finite.sum())
 
 
 def _knn_recall(model, ss, data, src, truth, pooled=True):
@@ -392,9 +423,7 @@ def _knn_recall(model, ss, data, src, truth, pooled=True):
                                 kind="stable")[:, :kk]
         pool = (model.index(states[nodes], search="pool").query(states[src], kk)[1] if pooled
                 else exhaustive)
-        for r in range(len(src)):
-            t = set(true_order[r][finite[r]].tolist())
-            if t:
-                hits += [len(t & set(pool[r].tolist())), len(t & set(exhaustive[r].tolist()))]
-                total += len(t)
+        (hp, n), (he, _) = (topk_hits(true_order, finite, f) for f in (pool, exhaustive))
+        hits += [hp, he]
+        total += n
     return tuple(hits / total) if total else (float("nan"), float("nan"))

@@ -329,19 +329,22 @@ class StateTable(nn.Module, _LatentSpace):
 class _StateSet:
     """See :meth:`QuasimetricDistance.state_set`."""
 
-    def __init__(self, model, states):
-        self.model, self.Z = model, model.latents(states)
+    def __init__(self, model, states, Z=None):
+        # Z: the encoder latents of ``states``, when the caller has them already
+        self.model, self.Z = model, model.latents(states) if Z is None else Z
         self.rows = model.table_rows(states)
         self.T = model.table.latents_numpy() if model.table is not None else None
 
     def pairs(self, q, t):
         """Distances of the listed pairs ``states[q[p]] -> states[t[p]]`` -> ``(len(q),)``."""
         q, t = np.asarray(q, np.int64), np.asarray(t, np.int64)
-        out = self.model.latent_pairs(self.Z, self.Z, q, t)
         both = (self.rows[q] >= 0) & (self.rows[t] >= 0)
-        if both.any():
-            out[both] = self.model.table.latent_pairs(self.T, self.T, self.rows[q[both]],
-                                                      self.rows[t[both]])
+        if not both.any():
+            return self.model.latent_pairs(self.Z, self.Z, q, t)
+        out = np.empty(len(q))
+        out[both] = self.model.table.latent_pairs(self.T, self.T, self.rows[q[both]],
+                                                  self.rows[t[both]])
+        out[~both] = self.model.latent_pairs(self.Z, self.Z, q[~both], t[~both])
         return out
 
     def pairwise(self, q, t):
