@@ -131,6 +131,8 @@ def main():
     p.add_argument("--dknn", action="store_true")
     p.add_argument("--dknn-minutes", type=float, default=5.0)
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--data-seed", type=int, default=0,
+                   help="seed of the Acrobot batch the heads are fitted on (step 1)")
     p.add_argument("--test-episodes", type=int, default=20)
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--out", default="bench/quasimetric_results.json")
@@ -152,11 +154,12 @@ def main():
     train_kw = {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in a.train)}
     model_keys = ("latent_dim", "hidden", "n_layers", "component_size", "reduction", "pool")
     model_kw = {k: train_kw.pop(k) for k in list(train_kw) if k in model_keys}
-    results = {"train": train_kw, "model": model_kw, "heads": {}}
+    results = {"train": train_kw, "model": model_kw, "data_seed": a.data_seed, "heads": {}}
 
-    tr = T.collect("tsdl/Acrobot-v1", 100, 0)
+    tr = T.collect("tsdl/Acrobot-v1", 100, a.data_seed)
     gd = T.GraphDistance(T.TSDLGraph.build(tr, 0.13))
-    print(f"Acrobot, 100 random episodes: {gd.graph.n_nodes} states, {gd.graph.n_edges} edges; "
+    print(f"Acrobot, 100 random episodes (seed {a.data_seed}): {gd.graph.n_nodes} states, "
+          f"{gd.graph.n_edges} edges; "
           f"{a.minutes} min per head, {a.threads} threads")
     log = []
     data = None

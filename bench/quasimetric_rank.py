@@ -9,10 +9,14 @@ step's own loss plus, with ``--weight`` above 0, a listwise loss on 8 training-p
 step: KL(softmax(-d_true / tau) || softmax(-d_pred / tau)) over 128 candidates per source (its
 16 nearest training states by the exact distance, the 48 nearest by the model, refreshed every
 100 steps, 32 random states and 32 L2-nearest ones). ``--weight 0`` is the control: the same
-continued fit without the ranking term. ``--fixed-pool N`` asks whether the model can rank the
-near samples of N sources it trains on, never replaced. Prints the held-out metrics every 500
-steps, and first where the start model ranks the true 5 nearest samples of the held-out pairs'
-sources, with the recall of plain standardised L2 for scale.
+continued fit without the ranking term. ``--loss regress`` puts the training loss on the same
+candidate pairs instead of the KL (the mined false-near pairs regressed to their true
+distances). ``--fixed-pool N`` asks whether the model can rank the near samples of N sources it
+trains on, never replaced. Prints the held-out metrics every 500 steps; before and after, where
+the model ranks the true 5 nearest samples of the held-out pairs' sources and how far (truly)
+its own 5 nearest are, with plain standardised L2 for scale. ``--noise`` adds the recall that
+the exact distances reach under independent per-pair noise of a given size, which calibrates
+the recall goal against the error goal; ``--minutes 0`` stops after the profile.
 """
 import argparse
 import math
@@ -24,7 +28,7 @@ import torch
 
 import tsdl_torch as T
 from tsdl_torch.config import TrainConfig
-from tsdl_torch.quasimetric.fit import _step, evaluate_model, hinge_level, topk_hits
+from tsdl_torch.quasimetric.fit import _step, evaluate_model, hinge_level, pair_loss, topk_hits
 from tsdl_torch.quasimetric.targets import PairData
 
 SHOW = ("pairs/median_rel_error", "pairs/spearman", "pairs/knn_recall_exhaustive",
@@ -32,9 +36,11 @@ SHOW = ("pairs/median_rel_error", "pairs/spearman", "pairs/knn_recall_exhaustive
         "trajectories/knn_recall_exhaustive")
 
 
-def rank_loss(model, data, rng, states, latents, tau, n_src=8):
+def rank_loss(model, data, rng, states, latents, tau, n_src=8, kind="kl", cfg=None, d_hi=None):
     """The listwise loss of ``n_src`` pool sources (``latents``: the model's latents of the
-    training states, for mining its own nearest candidates)."""
+    training states, for mining its own nearest candidates); ``kind="regress"``: instead the
+    training loss (``pair_loss``) on the same candidate pairs, so the mined false-near pairs
+    are regressed to their true distances."""
     nodes = data.train_nodes
     r = rng.integers(len(data.pool_src), size=n_src)
     rows = data.pool_rows[r]  # exact distances to every training state
@@ -48,6 +54,8 @@ def rank_loss(model, data, rng, states, latents, tau, n_src=8):
     z = model.encode(states[torch.as_tensor(np.concatenate([data.pool_src[r],
                                                             nodes[cand.ravel()]]))])
     d_pred = model.latent_distance(z[:n_src, None], z[n_src:].reshape(n_src, cand.shape[1], -1))
+    if kind == "regress":
+        return pair_loss(d_pred, d_true, cfg, d_hi).mean()
     # unreachable candidates get no probability in the target
     p = torch.softmax(torch.where(torch.isfinite(d_true), -d_true / tau,
                                   torch.full_like(d_true, -1e9)), 1)
@@ -56,20 +64,25 @@ def rank_loss(model, data, rng, states, latents, tau, n_src=8):
 
 
 def rank_profile(model, data, k=5):
-    """Where the model ranks each held-out source's true k nearest samples (per action), and
-    the k-nearest recall of standardised L2 on the same sources."""
+    """Where the model ranks each held-out source's true k nearest samples (per action), the
+    true distances of the model's own k nearest (what DkNN averages over), and the same two
+    for standardised L2 on the same sources."""
     states = data.gd.graph.states_
     src, rows = data.knn_queries["pairs"]
     Z = model.state_set(states).Z
     std = np.where(states[data.train_nodes].std(0) > 0, states[data.train_nodes].std(0), 1.0)
     ranks, dists, l2_hits, total = [], [], 0, 0
+    found = {"model": [], "L2": []}  # true distances of each one's k nearest
     for nodes, order, finite in data.knn_truth["pairs"]:
         P = model.latent_pairwise(Z[src], Z[nodes])
         ranks.append(np.take_along_axis(np.argsort(np.argsort(P, 1), 1), order, 1)[finite.all(1)])
         dists.append(np.take_along_axis(rows[:, nodes], order, 1))
         L = (((states[src, None] - states[None, nodes]) / std) ** 2).sum(-1)
-        h, n = topk_hits(order, finite, np.argsort(L, 1)[:, :k])
+        top_l2 = np.argsort(L, 1)[:, :k]
+        h, n = topk_hits(order, finite, top_l2)
         l2_hits, total = l2_hits + h, total + n
+        for name, top in (("model", np.argsort(P, 1)[:, :k]), ("L2", top_l2)):
+            found[name].append(np.take_along_axis(rows[:, nodes], top, 1))
     ranks = np.concatenate(ranks)
     d = np.concatenate(dists)
     print(f"true {k} nearest samples (per action), median distance: "
@@ -80,6 +93,46 @@ def rank_profile(model, data, k=5):
     print("share of them in the model's top K: " + ", ".join(
         f"K={K} {(ranks < K).mean():.3f}" for K in (5, 20, 100)))
     print(f"k-nearest recall of standardised L2: {l2_hits / total:.3f}")
+    for name, f in found.items():
+        f = np.concatenate(f)
+        print(f"true distance of the {k} nearest by {name}: median {np.median(f):.2f}; share "
+              f"beyond 5 / 10 / 20 transitions (or unreachable): " + " / ".join(
+                  f"{(~(f <= t)).mean():.3f}" for t in (5, 10, 20)))
+
+
+def noise_profile(data, k=5, reps=3, seed=0):
+    """The k-nearest recall that the exact distances themselves reach once perturbed: by
+    relative noise (d * exp(s z)), at a given median relative error, and by absolute noise
+    (d + s z transitions). Noise is independent per pair, so this is a bound on what an
+    estimator of that accuracy can recall, not a model of the network's (correlated) errors.
+    Also how many samples tie with the k-th nearest (a tie makes the true k nearest ambiguous)."""
+    rng = np.random.default_rng(seed)
+    src, rows = data.knn_queries["pairs"]
+    groups = [(rows[:, nodes], order, finite) for nodes, order, finite in data.knn_truth["pairs"]]
+    ties = np.concatenate([((d <= np.take_along_axis(d, order[:, -1:], 1)) & np.isfinite(d))
+                           .sum(1) for d, order, _ in groups])
+    print(f"samples within the k-th nearest's distance (k={k}; more than {k} means ties): "
+          f"median {np.median(ties):.0f}, mean {ties.mean():.2f}, share of rows with ties "
+          f"{(ties > k).mean():.3f}")
+
+    def recall(perturb):
+        hits = total = 0
+        for d, order, finite in groups:
+            for _ in range(reps):
+                h, n = topk_hits(order, finite, np.argsort(perturb(d), 1, kind="stable")[:, :k])
+                hits, total = hits + h, total + n
+        return hits / total
+
+    # median |exp(s z) - 1| over z ~ N(0, 1) is about 0.674 s for small s; solve it exactly
+    zs = rng.standard_normal(200_000)
+    for err in (0.02, 0.05, 0.10, 0.20, 0.30):
+        s = next(s for s in np.linspace(0.001, 1, 2000)
+                 if np.median(np.abs(np.expm1(s * zs))) >= err)
+        r = recall(lambda d: d * np.exp(s * rng.standard_normal(d.shape)))
+        print(f"relative noise, median relative error {err:.2f}: recall {r:.3f}")
+    for s in (0.1, 0.25, 0.5, 1.0):
+        r = recall(lambda d: d + s * rng.standard_normal(d.shape))
+        print(f"absolute noise, std {s} transitions: recall {r:.3f}")
 
 
 def main(argv=None):
@@ -87,12 +140,17 @@ def main(argv=None):
     p.add_argument("model", help="a model fitted by bench/quasimetric.py --save")
     p.add_argument("--weight", type=float, default=1.0, help="weight of the ranking loss")
     p.add_argument("--tau", type=float, default=1.0, help="temperature, in transitions")
+    p.add_argument("--loss", choices=("kl", "regress"), default="kl",
+                   help="kl: the listwise loss; regress: the training loss on the same "
+                        "candidate pairs")
     p.add_argument("--minutes", type=float, default=4.0)
     p.add_argument("--lr", type=float, default=5e-4, help="start of a cosine to lr / 20")
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--fixed-pool", type=int, metavar="N",
                    help="a capacity test: N training sources, never replaced, for the global "
                         "pairs and the ranking loss alike (the seen recall is then of them)")
+    p.add_argument("--noise", action="store_true",
+                   help="also print the recall of the exact distances under per-pair noise")
     a = p.parse_args(argv)
     warnings.simplefilter("ignore", RuntimeWarning)
     import numba
@@ -117,6 +175,8 @@ def main(argv=None):
         model.train()
 
     rank_profile(model, data)
+    if a.noise:
+        noise_profile(data)
     show("start")
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=cfg.weight_decay)
     t0, step, latents = time.perf_counter(), 0, None
@@ -131,7 +191,8 @@ def main(argv=None):
             if step % 100 == 0:
                 with torch.no_grad():
                     latents = model.encode(states[torch.as_tensor(data.train_nodes)]).numpy()
-            loss = loss + a.weight * rank_loss(model, data, rng, states, latents, a.tau)
+            loss = loss + a.weight * rank_loss(model, data, rng, states, latents, a.tau,
+                                               kind=a.loss, cfg=cfg, d_hi=d_hi)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -139,6 +200,7 @@ def main(argv=None):
         if step % 500 == 0:
             show(f"step {step} ({time.perf_counter() - t0:.0f} s)")
     show(f"end, step {step}")
+    rank_profile(model, data)
 
 
 if __name__ == "__main__":

@@ -527,3 +527,16 @@ def test_table_stage_evaluations_reuse_the_frozen_encoder_metrics():
     assert all(again[k] == -1.0 for k in frozen["knn"])
     np.testing.assert_equal({k: v for k, v in again.items() if k not in frozen["knn"]},
                             {k: v for k, v in fresh.items() if k not in frozen["knn"]})
+
+
+def test_job_config_defaults_are_the_models():
+    """The training job passes its model fields to QuasimetricDistance: a default changed in
+    one place and not the other (the pool went 128 -> 512) would make the job's model differ
+    from one built in Python."""
+    import inspect
+
+    from tsdl_torch.config import QuasimetricJobConfig
+    cfg = QuasimetricJobConfig()
+    params = inspect.signature(QuasimetricDistance).parameters
+    shared = ("head", "latent_dim", "hidden", "n_layers", "component_size", "reduction", "pool")
+    assert {k: getattr(cfg, k) for k in shared} == {k: params[k].default for k in shared}

@@ -147,7 +147,7 @@ class QuasimetricJobConfig(TrainConfig):
     n_layers: int = _f(3, "encoder hidden layers", low=1)
     component_size: int = _f(8, "IQE coordinates per component", low=1)
     reduction: str = _f("maxmean", "IQE component reduction", choices=("maxmean", "sum"))
-    pool: int = _f(128, "candidate pool per query for k-nearest search", low=1)
+    pool: int = _f(512, "candidate pool per query for k-nearest search", low=1)
     dknn_test_episodes: int = _f(0, "after training, test DkNN with the learned distance for this "
                                  "many episodes (0: skip)", low=0)
     k: int = _f(5, "DkNN neighbours (for the DkNN test)", low=1)

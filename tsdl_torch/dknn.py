@@ -99,8 +99,8 @@ class DkNN:
         self._next_row = np.zeros(n, np.int64)  # terminated rows are masked in _targets
         self._next_row[live] = inv[n:]
         U, A, k = len(self.states_), self.n_actions, self.k
-        self.neighbors_ = np.full((U, A, k), -1, np.int64)
-        self.neighbor_dist_ = np.full((U, A, k), np.inf)
+        neighbors = np.full((U, A, k), -1, np.int64)
+        dist = np.full((U, A, k), np.inf)
         self.indexes_ = []
         for a in range(A):
             samples = np.flatnonzero(tr.actions == a)
@@ -109,12 +109,10 @@ class DkNN:
                 continue
             index = self.distance.index(tr.observations[samples])
             d, i = index.query(self.states_, k)
-            self.neighbors_[:, a] = np.where(i >= 0, samples[np.maximum(i, 0)], -1)
-            self.neighbor_dist_[:, a] = np.where(i >= 0, d, np.inf)
+            neighbors[:, a] = np.where(i >= 0, samples[np.maximum(i, 0)], -1)
+            dist[:, a] = np.where(i >= 0, d, np.inf)
             self.indexes_.append((index, samples))
-        self._weights = self._discount(self.neighbor_dist_)
-        self._counts = (self.neighbors_ >= 0).sum(axis=2)
-        self._norm = self._normalizer(self._weights, self._counts)
+        self._set_tables(neighbors, dist)
 
         partial = int(((self._counts > 0) & (self._counts < k)).sum())
         empty = int((self._counts == 0).sum())
@@ -126,6 +124,14 @@ class DkNN:
                 f"(Q averages over the reachable ones); {empty} reach none (Q undefined); "
                 f"{fallback} dead-end state queries were answered through the landmark extension",
                 RuntimeWarning, stacklevel=3)
+
+    def _set_tables(self, neighbors, dist):
+        """Use these neighbour tables ``(U, n_actions, k)`` (sample ids, -1 missing; distances)
+        in the operator. ``bench/quasimetric_dknn_diag.py`` swaps tables in through it."""
+        self.neighbors_, self.neighbor_dist_ = neighbors, dist
+        self._weights = self._discount(dist)
+        self._counts = (neighbors >= 0).sum(axis=2)
+        self._norm = self._normalizer(self._weights, self._counts)
 
     def _normalizer(self, w, counts):
         """What the weighted sum is divided by: the number of neighbours, or their total weight
@@ -154,11 +160,17 @@ class DkNN:
 
     def fit(self, progress=False):
         """Build the neighbour tables and run value iteration to the fixed point."""
-        from tqdm.auto import tqdm
-
         t0 = time.perf_counter()
         self._build_tables()
         t1 = time.perf_counter()
+        self._solve(progress)
+        self.timings_ = dict(tables=t1 - t0, value_iteration=time.perf_counter() - t1)
+        return self
+
+    def _solve(self, progress=False):
+        """Value iteration on the current neighbour tables, from ``q_init``."""
+        from tqdm.auto import tqdm
+
         q = np.where(self._counts > 0, float(self.q_init), np.nan)
         self.residuals_ = []
         self.converged_ = False
@@ -178,11 +190,10 @@ class DkNN:
         self.q_ = q
         self.n_iter_ = len(self.residuals_)
         self.targets_ = self._targets(q)
-        self.timings_ = dict(tables=t1 - t0, value_iteration=time.perf_counter() - t1)
         if not self.converged_:
             warnings.warn(f"DkNN value iteration stopped at max_iter={self.max_iter} with residual "
-                          f"{self.residuals_[-1]:.3g} >= tol={self.tol}", RuntimeWarning, stacklevel=2)
-        return self
+                          f"{self.residuals_[-1]:.3g} >= tol={self.tol}", RuntimeWarning,
+                          stacklevel=3)
 
     # -- using the fitted function --------------------------------------------------------------
     def q_values(self, obs):

@@ -98,7 +98,9 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
     reduction : {"maxmean", "sum"}
         IQE component reduction.
     pool : int
-        Candidate pool size per query for k-nearest queries.
+        Candidate pool size per query for k-nearest queries. 512 keeps the pool's recall of
+        the exhaustive top 5 at 0.965 or more on every Acrobot fit measured (128 fell to 0.89
+        on a 10-minute fit) for about 0.2 ms more a query (docs/quasimetric.md).
     exhaustive_targets : int
         Target sets of at most this many states are searched exhaustively by default.
 
@@ -107,7 +109,7 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
     """
 
     def __init__(self, state_dim, head="iqe", latent_dim=256, hidden=256, n_layers=3,
-                 component_size=8, reduction="maxmean", pool=128, exhaustive_targets=1024):
+                 component_size=8, reduction="maxmean", pool=512, exhaustive_targets=1024):
         super().__init__()
         self.config = dict(
             state_dim=check_scalar(state_dim, "state_dim", numbers.Integral, low=1),
