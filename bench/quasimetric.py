@@ -25,7 +25,7 @@ import tsdl_torch as T
 from tsdl_torch._io import write_json
 from tsdl_torch.config import TrainConfig, make_config
 from tsdl_torch.quasimetric import QuasimetricDistance
-from tsdl_torch.quasimetric.fit import median_rel_error
+from tsdl_torch.quasimetric.fit import median_rel_error, topk_hits
 
 METRICS = ["median_rel_error", "spearman", "knn_recall", "knn_recall_exhaustive", "mae"]
 
@@ -91,16 +91,28 @@ def dknn_compare(env, n_episodes, epsilon, model_kw, train_kw, minutes, seeds, t
             out[name] = dict(mean=res["mean"], std=res["std"], fit_seconds=fit_s,
                              ms_per_step=1000 * res["seconds_per_step"])
         out["checkpoint_mb"] = checkpoint_mb(q)
-        # pool search recall against the exhaustive search, on sampled sample states
-        rng = np.random.default_rng(seed)
-        samples = np.flatnonzero(tr.actions == 0)
-        queries = tr.observations[rng.choice(len(tr), 200, replace=False)]
-        _, ip = q.index(tr.observations[samples], search="pool").query(queries, 5)
-        _, ie = q.index(tr.observations[samples], search="exhaustive").query(queries, 5)
-        out["pool_recall"] = float(np.mean([len(set(a) & set(b)) / 5 for a, b in zip(ip, ie)]))
+        out["pool_recall"] = pool_recalls(q, tr, seed, [q.config["pool"]])[0]
         rows.append(out)
         print(json.dumps(out), flush=True)
     return rows
+
+
+def pool_recalls(model, tr, seed, pools, k=5):
+    """Recall of the exhaustive k nearest by the pool search, for each pool size in ``pools``:
+    200 states of ``tr`` (drawn with ``seed``) as queries, the action-0 samples as targets."""
+    targets = tr.observations[tr.actions == 0]
+    queries = tr.observations[np.random.default_rng(seed).choice(len(tr), 200, replace=False)]
+    _, exhaustive = model.index(targets, search="exhaustive").query(queries, k)
+    kept, out = model.config["pool"], []
+    try:
+        for pool in pools:
+            model.config["pool"] = pool
+            _, found = model.index(targets, search="pool").query(queries, k)
+            hits, total = topk_hits(exhaustive, exhaustive >= 0, found)
+            out.append(hits / total)
+    finally:
+        model.config["pool"] = kept
+    return out
 
 
 def plot_curves(results, path):

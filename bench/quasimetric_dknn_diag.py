@@ -19,6 +19,7 @@ from scipy.sparse.csgraph import dijkstra
 
 import tsdl_torch as T
 from quasimetric_pool import load_model_batch, model_parser  # bench/ is the script's folder
+from quasimetric_rank import far_summary
 
 
 def agreement(q, ref):
@@ -33,12 +34,6 @@ def hybrid(model, neighbors, dist):
     h._set_tables(neighbors, dist)
     h._solve()
     return h.q_
-
-
-def summary(d):
-    d = np.where(np.isfinite(d), d, np.inf)
-    return (f"median {np.median(d):.2f}; beyond 5 / 10 / 20 transitions or unreachable "
-            + " / ".join(f"{(d > t).mean():.3f}" for t in (5, 10, 20)))
 
 
 def main(argv=None):
@@ -78,10 +73,10 @@ def main(argv=None):
           f"{agreement(hybrid(exact, exact.neighbors_, d_model), exact.q_):.3f}")
     print(f"  the model's neighbours, exact distances: "
           f"{agreement(hybrid(exact, neural.neighbors_, d_exact), exact.q_):.3f}")
-    print(f"exact neighbours: exact distance {summary(exact.neighbor_dist_)}")
-    print(f"                  the model's distance {summary(d_model)}")
-    print(f"the model's neighbours: the model's distance {summary(neural.neighbor_dist_)}")
-    print(f"                        exact distance {summary(d_exact)}")
+    print(f"exact neighbours: exact distance {far_summary(exact.neighbor_dist_)}")
+    print(f"                  the model's distance {far_summary(d_model)}")
+    print(f"the model's neighbours: the model's distance {far_summary(neural.neighbor_dist_)}")
+    print(f"                        exact distance {far_summary(d_exact)}")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 import tsdl_torch as T
+from quasimetric import pool_recalls  # bench/ is the script's folder
 
 
 def model_parser(doc):
@@ -42,20 +43,18 @@ def main(argv=None):
     a = p.parse_args(argv)
     tr, model = load_model_batch(a)
     targets = tr.observations[tr.actions == 0]
-    rng = np.random.default_rng(a.data_seed)
-    queries = tr.observations[rng.choice(len(tr), 200, replace=False)]
-    _, exhaustive = model.index(targets, search="exhaustive").query(queries, 5)
-    for pool in a.pools:
+    # timed on the first 100 of pool_recalls' 200 queries
+    queries = tr.observations[np.random.default_rng(a.data_seed).choice(len(tr), 200,
+                                                                      replace=False)[:100]]
+    for pool, recall in zip(a.pools, pool_recalls(model, tr, a.data_seed, a.pools)):
         model.config["pool"] = pool
         index = model.index(targets, search="pool")
-        _, found = index.query(queries, 5)
-        recall = np.mean([len(set(f) & set(e)) / 5 for f, e in zip(found, exhaustive)])
         index.query(queries[:1], 5)  # compile and warm up
         t0 = time.perf_counter()
-        for x in queries[:100]:
+        for x in queries:
             index.query(x[None], 5)
         row = dict(pool=pool, recall=float(recall),
-                   ms_per_query=10 * (time.perf_counter() - t0))
+                   ms_per_query=1000 * (time.perf_counter() - t0) / len(queries))
         t0 = time.perf_counter()
         dknn = T.DkNN(model, tr, k=5).fit()
         row["dknn_fit_seconds"] = time.perf_counter() - t0

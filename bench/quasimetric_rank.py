@@ -25,6 +25,8 @@ import warnings
 
 import numpy as np
 import torch
+from scipy.optimize import brentq
+from scipy.stats import norm
 
 import tsdl_torch as T
 from tsdl_torch.config import TrainConfig
@@ -74,14 +76,14 @@ def rank_profile(model, data, k=5):
     ranks, dists, l2_hits, total = [], [], 0, 0
     found = {"model": [], "L2": []}  # true distances of each one's k nearest
     for nodes, order, finite in data.knn_truth["pairs"]:
-        P = model.latent_pairwise(Z[src], Z[nodes])
-        ranks.append(np.take_along_axis(np.argsort(np.argsort(P, 1), 1), order, 1)[finite.all(1)])
+        by_model = np.argsort(model.latent_pairwise(Z[src], Z[nodes]), 1)
+        ranks.append(np.take_along_axis(np.argsort(by_model, 1), order, 1)[finite.all(1)])
         dists.append(np.take_along_axis(rows[:, nodes], order, 1))
         L = (((states[src, None] - states[None, nodes]) / std) ** 2).sum(-1)
-        top_l2 = np.argsort(L, 1)[:, :k]
+        top_l2 = np.argpartition(L, k, 1)[:, :k]  # a set: the recall count needs no order
         h, n = topk_hits(order, finite, top_l2)
         l2_hits, total = l2_hits + h, total + n
-        for name, top in (("model", np.argsort(P, 1)[:, :k]), ("L2", top_l2)):
+        for name, top in (("model", by_model[:, :k]), ("L2", top_l2)):
             found[name].append(np.take_along_axis(rows[:, nodes], top, 1))
     ranks = np.concatenate(ranks)
     d = np.concatenate(dists)
@@ -94,10 +96,15 @@ def rank_profile(model, data, k=5):
         f"K={K} {(ranks < K).mean():.3f}" for K in (5, 20, 100)))
     print(f"k-nearest recall of standardised L2: {l2_hits / total:.3f}")
     for name, f in found.items():
-        f = np.concatenate(f)
-        print(f"true distance of the {k} nearest by {name}: median {np.median(f):.2f}; share "
-              f"beyond 5 / 10 / 20 transitions (or unreachable): " + " / ".join(
-                  f"{(~(f <= t)).mean():.3f}" for t in (5, 10, 20)))
+        print(f"true distance of the {k} nearest by {name}: {far_summary(np.concatenate(f))}")
+
+
+def far_summary(d):
+    """Median of the distances ``d`` and the shares beyond 5, 10 and 20 transitions (an
+    unreachable pair, inf or NaN, counts as beyond)."""
+    return (f"median {np.median(np.where(np.isnan(d), np.inf, d)):.2f}; beyond 5 / 10 / 20 "
+            "transitions or unreachable " + " / ".join(f"{(~(d <= t)).mean():.3f}"
+                                                       for t in (5, 10, 20)))
 
 
 def noise_profile(data, k=5, reps=3, seed=0):
@@ -123,11 +130,11 @@ def noise_profile(data, k=5, reps=3, seed=0):
                 hits, total = hits + h, total + n
         return hits / total
 
-    # median |exp(s z) - 1| over z ~ N(0, 1) is about 0.674 s for small s; solve it exactly
-    zs = rng.standard_normal(200_000)
     for err in (0.02, 0.05, 0.10, 0.20, 0.30):
-        s = next(s for s in np.linspace(0.001, 1, 2000)
-                 if np.median(np.abs(np.expm1(s * zs))) >= err)
+        # |exp(s z) - 1| <= err for z ~ N(0, 1) iff log(1 - err) / s <= z <= log1p(err) / s:
+        # the s at which that has probability 1/2
+        s = brentq(lambda s: norm.cdf(np.log1p(err) / s) - norm.cdf(np.log1p(-err) / s) - 0.5,
+                   1e-6, 10.0)
         r = recall(lambda d: d * np.exp(s * rng.standard_normal(d.shape)))
         print(f"relative noise, median relative error {err:.2f}: recall {r:.3f}")
     for s in (0.1, 0.25, 0.5, 1.0):

@@ -14,7 +14,6 @@ from scipy.stats import spearmanr
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..config import TrainConfig, make_config
 from ..distances import GraphDistance
-from .model import _StateSet
 from .targets import PairData
 
 
@@ -346,7 +345,7 @@ def evaluate_model(model, data, cfg, d_hi, frozen=None):
     model.eval()
     frozen = {} if frozen is None else frozen
     # pairs of table states through the table
-    ss = _StateSet(model, data.gd.graph.states_, frozen.get("Z"))
+    ss = model.state_set(data.gd.graph.states_, frozen.get("Z"))
     frozen["Z"] = ss.Z
     out = {}
     for name, sp in data.splits.items():

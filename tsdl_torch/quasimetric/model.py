@@ -100,7 +100,7 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
     pool : int
         Candidate pool size per query for k-nearest queries. 512 keeps the pool's recall of
         the exhaustive top 5 at 0.965 or more on every Acrobot fit measured (128 fell to 0.89
-        on a 10-minute fit) for about 0.2 ms more a query (docs/quasimetric.md).
+        on a 10-minute fit) for up to about 0.5 ms more a query (docs/quasimetric.md).
     exhaustive_targets : int
         Target sets of at most this many states are searched exhaustively by default.
 
@@ -209,10 +209,12 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
         return _routed_pairwise(self, self.latents(X), self.latents(Y), self.table_rows(X),
                                 self.table_rows(Y))
 
-    def state_set(self, states):
+    def state_set(self, states, latents=None):
         """Distances among a fixed set of ``states`` ``(n, d)``, each encoded (or looked up)
-        once: ``.pairs(q, t)`` and ``.pairwise(q, t)`` take index arrays into ``states``."""
-        return _StateSet(self, self._states(states, "states"))
+        once: ``.pairs(q, t)`` and ``.pairwise(q, t)`` take index arrays into ``states``.
+        ``latents``: their encoder latents (``.Z`` of an earlier set), when the encoder has not
+        changed since."""
+        return _StateSet(self, self._states(states, "states"), latents)
 
     def index(self, targets, search="auto"):
         """k-nearest search over ``targets``; ``search`` is "auto", "pool" or "exhaustive".
@@ -332,7 +334,6 @@ class _StateSet:
     """See :meth:`QuasimetricDistance.state_set`."""
 
     def __init__(self, model, states, Z=None):
-        # Z: the encoder latents of ``states``, when the caller has them already
         self.model, self.Z = model, model.latents(states) if Z is None else Z
         self.rows = model.table_rows(states)
         self.T = model.table.latents_numpy() if model.table is not None else None
