@@ -8,7 +8,9 @@
 2. With ``--dknn``: DkNN with the learned IQE distance against DkNN with the exact distance, on
    Acrobot (100 episodes) and CartPole (200 episodes): mean test return, DkNN.fit seconds,
    milliseconds per action, checkpoint size; and the recall of the pool search against the
-   exhaustive search on sampled queries.
+   exhaustive search on sampled queries. With ``--episode-bound`` also DkNN with the learned
+   distance capped by the steps along the batch's episodes ("neural_episode_bound",
+   ``EpisodeBound``).
 """
 import argparse
 import json
@@ -73,7 +75,8 @@ def landmark_baseline(gd, tr, data):
                 finite_fraction=float(np.isfinite(pred[np.isfinite(true)]).mean()))
 
 
-def dknn_compare(env, n_episodes, epsilon, model_kw, train_kw, minutes, seeds, test_episodes):
+def dknn_compare(env, n_episodes, epsilon, model_kw, train_kw, minutes, seeds, test_episodes,
+                 save_dir=None, episode_bound=False):
     rows = []
     for seed in seeds:
         tr = T.collect(env, n_episodes, seed)
@@ -82,8 +85,14 @@ def dknn_compare(env, n_episodes, epsilon, model_kw, train_kw, minutes, seeds, t
         q = QuasimetricDistance(tr.state_dim, **model_kw)
         q.fit(gd, tr, cfg=make_config(TrainConfig, dict(timed(train_kw), time_limit=60.0 * minutes,
                                                         seed=seed)), progress=False)
+        if save_dir:
+            Path(save_dir).mkdir(parents=True, exist_ok=True)
+            q.save(Path(save_dir) / f"{env.split('/')[-1]}__{seed}.pt")
         out = {"seed": seed}
-        for name, dist in (("exact", gd), ("neural", q)):
+        dists = [("exact", gd), ("neural", q)]
+        if episode_bound:
+            dists.append(("neural_episode_bound", T.EpisodeBound(q, tr)))
+        for name, dist in dists:
             t0 = time.perf_counter()
             model = T.DkNN(dist, tr, k=5).fit()
             fit_s = time.perf_counter() - t0
@@ -142,6 +151,9 @@ def main():
                    help="heads to fit and compare (none: only the --dknn part)")
     p.add_argument("--dknn", action="store_true")
     p.add_argument("--dknn-minutes", type=float, default=5.0)
+    p.add_argument("--save-dknn", metavar="DIR", help="save each --dknn model here")
+    p.add_argument("--episode-bound", action="store_true",
+                   help="--dknn also with the learned distance capped by the batch's own steps")
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--data-seed", type=int, default=0,
                    help="seed of the Acrobot batch the heads are fitted on (step 1)")
@@ -210,9 +222,9 @@ def main():
         kw = dict(model_kw)
         results["dknn"] = {
             "acrobot": dknn_compare("tsdl/Acrobot-v1", 100, 0.13, kw, train_kw, a.dknn_minutes,
-                                    a.seeds, a.test_episodes),
+                                    a.seeds, a.test_episodes, a.save_dknn, a.episode_bound),
             "cartpole": dknn_compare("tsdl/CartPole-v0", 200, 0.25, kw, train_kw, a.dknn_minutes,
-                                     a.seeds, a.test_episodes)}
+                                     a.seeds, a.test_episodes, a.save_dknn, a.episode_bound)}
     write_json(a.out, results)
     print(f"written {a.out}")
     if a.plot:

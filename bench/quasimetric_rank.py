@@ -14,7 +14,8 @@ candidate pairs instead of the KL (the mined false-near pairs regressed to their
 distances). ``--fixed-pool N`` asks whether the model can rank the near samples of N sources it
 trains on, never replaced. Prints the held-out metrics every 500 steps; before and after, where
 the model ranks the true 5 nearest samples of the held-out pairs' sources and how far (truly)
-its own 5 nearest are, with plain standardised L2 for scale. ``--noise`` adds the recall that
+its own 5 nearest are, with plain standardised L2 for scale and the model capped by the steps
+along the batch's episodes (``EpisodeBound``, as DkNN can use it). ``--noise`` adds the recall that
 the exact distances reach under independent per-pair noise of a given size, which calibrates
 the recall goal against the error goal; ``--minutes 0`` stops after the profile.
 """
@@ -65,26 +66,33 @@ def rank_loss(model, data, rng, states, latents, tau, n_src=8, kind="kl", cfg=No
     return (p * (torch.log(p.clamp_min(1e-30)) - log_q)).sum(1).mean()
 
 
-def rank_profile(model, data, k=5):
+def rank_profile(model, data, tr, k=5):
     """Where the model ranks each held-out source's true k nearest samples (per action), the
     true distances of the model's own k nearest (what DkNN averages over), and the same two
-    for standardised L2 on the same sources."""
+    for standardised L2 and for the model capped by the steps along the batch's episodes
+    (``EpisodeBound``) on the same sources."""
     states = data.gd.graph.states_
     src, rows = data.knn_queries["pairs"]
     Z = model.state_set(states).Z
+    bound = T.EpisodeBound(model, tr)
     std = np.where(states[data.train_nodes].std(0) > 0, states[data.train_nodes].std(0), 1.0)
-    ranks, dists, l2_hits, total = [], [], 0, 0
-    found = {"model": [], "L2": []}  # true distances of each one's k nearest
+    ranks, dists = [], []
+    found = {"model": [], "L2": [], "model + episode bound": []}  # true d of each one's k nearest
+    hits = dict.fromkeys(found, 0)
+    total = 0
     for nodes, order, finite in data.knn_truth["pairs"]:
         by_model = np.argsort(model.latent_pairwise(Z[src], Z[nodes]), 1)
         ranks.append(np.take_along_axis(np.argsort(by_model, 1), order, 1)[finite.all(1)])
         dists.append(np.take_along_axis(rows[:, nodes], order, 1))
         L = (((states[src, None] - states[None, nodes]) / std) ** 2).sum(-1)
-        top_l2 = np.argpartition(L, k, 1)[:, :k]  # a set: the recall count needs no order
-        h, n = topk_hits(order, finite, top_l2)
-        l2_hits, total = l2_hits + h, total + n
-        for name, top in (("model", by_model[:, :k]), ("L2", top_l2)):
+        tops = {"model": by_model[:, :k],  # sets: the recall count needs no order
+                "L2": np.argpartition(L, k, 1)[:, :k],
+                "model + episode bound": np.argpartition(
+                    bound.pairwise(states[src], states[nodes]), k, 1)[:, :k]}
+        for name, top in tops.items():
+            hits[name] += topk_hits(order, finite, top)[0]
             found[name].append(np.take_along_axis(rows[:, nodes], top, 1))
+        total += int(finite.sum())
     ranks = np.concatenate(ranks)
     d = np.concatenate(dists)
     print(f"true {k} nearest samples (per action), median distance: "
@@ -94,7 +102,7 @@ def rank_profile(model, data, k=5):
           f"{np.round(np.quantile(ranks, 0.9, 0)).tolist()}")
     print("share of them in the model's top K: " + ", ".join(
         f"K={K} {(ranks < K).mean():.3f}" for K in (5, 20, 100)))
-    print(f"k-nearest recall of standardised L2: {l2_hits / total:.3f}")
+    print("k-nearest recall: " + ", ".join(f"{name} {h / total:.3f}" for name, h in hits.items()))
     for name, f in found.items():
         print(f"true distance of the {k} nearest by {name}: {far_summary(np.concatenate(f))}")
 
@@ -181,7 +189,7 @@ def main(argv=None):
         print(tag, " ".join(f"{k} {m[k]:.3f}" for k in SHOW), flush=True)
         model.train()
 
-    rank_profile(model, data)
+    rank_profile(model, data, tr)
     if a.noise:
         noise_profile(data)
     show("start")
@@ -207,7 +215,7 @@ def main(argv=None):
         if step % 500 == 0:
             show(f"step {step} ({time.perf_counter() - t0:.0f} s)")
     show(f"end, step {step}")
-    rank_profile(model, data)
+    rank_profile(model, data, tr)
 
 
 if __name__ == "__main__":

@@ -156,3 +156,97 @@ def test_distance_bad_inputs():
         T.GraphDistance(g, k_landmark=0)
     with pytest.raises(ValueError, match="scale must be"):
         T.L2Distance(scale=[0.0])
+
+
+def walks_with_episodes(rng, n_walks=6, steps=15, d=2):
+    """Random walks as a batch with episode ids, rows in time order; actions random."""
+    obs, nxt, act, ep = [], [], [], []
+    for e in range(n_walks):
+        s = rng.uniform(-1, 1, d)
+        for _ in range(steps):
+            t = s + 0.1 * rng.normal(size=d)
+            obs.append(s); nxt.append(t); act.append(int(rng.integers(2))); ep.append(e)
+            s = t
+    n = len(obs)
+    return T.Transitions(np.array(obs), np.array(act), np.zeros(n), np.array(nxt),
+                         np.zeros(n, bool), np.zeros(n, bool), n_actions=2, episodes=np.array(ep))
+
+
+def test_episode_bound_caps_pairs_along_an_episode_and_nothing_else(rng):
+    tr = walks_with_episodes(rng)
+    base = T.L2Distance()
+    eb = T.EpisodeBound(base, tr)
+    obs = tr.observations
+    # rows 0..14 are episode 0 in order; row 15 starts episode 1
+    novel = obs[:1] + 1e-9
+    X = np.concatenate([obs[[0, 3, 15]], novel])
+    Y = np.concatenate([obs[[0, 3, 10, 16]], tr.next_observations[[14]], novel])
+    D, L = eb.pairwise(X, Y), base.pairwise(X, Y)
+    steps = np.full_like(L, np.inf)
+    steps[0, :3] = [0, 3, 10]
+    steps[0, 4] = 15  # the episode's last next observation
+    steps[1, 1:3] = [0, 7]
+    steps[1, 4] = 12
+    steps[2, 3] = 1
+    np.testing.assert_array_equal(D, np.minimum(L, steps))
+    assert D[1, 0] == L[1, 0]  # backwards along the episode: the base alone
+    assert np.all(D[3] == L[3]) and np.all(D[:, 5] == L[:, 5])  # a novel state: the base alone
+
+
+def test_episode_bound_index_matches_its_pairwise(rng):
+    tr = walks_with_episodes(rng)
+    eb = T.EpisodeBound(T.L2Distance(), tr)  # L2's KD-tree search is exact, so the merge is
+    targets = tr.observations[tr.actions == 0]
+    queries = np.concatenate([tr.observations, tr.next_observations[-5:],
+                              rng.uniform(-1, 1, (20, 2))])
+    for k in (1, 5, len(targets) + 3):
+        d, i = eb.index(targets).query(queries, k)
+        ref = np.sort(eb.pairwise(queries, targets), 1)[:, :k]
+        ref = np.pad(ref, ((0, 0), (0, k - ref.shape[1])), constant_values=np.inf)
+        np.testing.assert_array_equal(d, ref)
+        found = i >= 0
+        assert np.array_equal(found, np.isfinite(d))
+        np.testing.assert_array_equal(
+            eb.pairwise(queries, targets)[np.nonzero(found)[0], i[found]], d[found])
+        assert all(len(set(r[r >= 0])) == (r >= 0).sum() for r in i)  # no target twice
+
+
+def test_exact_graph_distances_already_obey_the_episode_bound(rng):
+    tr = walks_with_episodes(rng)
+    gd = T.GraphDistance(T.TSDLGraph.build(tr, 0.15))
+    S = np.concatenate([tr.observations, tr.next_observations])
+    np.testing.assert_array_equal(T.EpisodeBound(gd, tr).pairwise(S, S), gd.pairwise(S, S))
+
+
+def test_dknn_with_the_episode_bound_takes_in_the_successors(rng):
+    tr = walks_with_episodes(rng)
+    far = T.L2Distance(scale=np.full(2, 0.01))  # 100 x L2: a step along an episode costs less
+    plain = T.DkNN(far, tr, k=3).fit()
+    bounded = T.DkNN(T.EpisodeBound(far, tr), tr, k=3).fit()
+    assert np.isfinite(bounded.q_).all()
+    # capping can only bring each state's j-th nearest closer, and here it brings in successors
+    assert np.all(bounded.neighbor_dist_ <= plain.neighbor_dist_)
+    assert (bounded.neighbors_ != plain.neighbors_).mean() > 0.3
+    steps = bounded.neighbor_dist_[np.isfinite(bounded.neighbor_dist_)]
+    assert np.mean((steps == np.round(steps)) & (steps > 0)) > 0.5  # mostly step counts now
+
+
+def test_episode_bound_bad_inputs(rng):
+    tr = walks_with_episodes(rng)
+    with pytest.raises(ValueError, match="distance must be a tsdl_torch Distance"):
+        T.EpisodeBound(object(), tr)
+    with pytest.raises(ValueError, match="transitions must be a Transitions"):
+        T.EpisodeBound(T.L2Distance(), tr.observations)
+    no_ep = T.Transitions(tr.observations, tr.actions, tr.rewards, tr.next_observations,
+                          tr.terminated, tr.truncated, n_actions=2)
+    with pytest.raises(ValueError, match="episodes=None"):
+        T.EpisodeBound(T.L2Distance(), no_ep)
+    with pytest.raises(ValueError, match="time order; episode 0"):
+        T.EpisodeBound(T.L2Distance(), tr.subset(np.r_[1, 0, 2:len(tr)]))
+    with pytest.raises(ValueError, match="dimension 3 like the distance; got 2"):
+        T.EpisodeBound(T.QuasimetricDistance(3), tr)
+    # interleaved episodes are fine: each episode's rows in order
+    inter = tr.subset(np.argsort(np.tile(np.arange(15), 6), kind="stable"))
+    S = tr.observations
+    np.testing.assert_array_equal(T.EpisodeBound(T.L2Distance(), inter).pairwise(S, S),
+                                  T.EpisodeBound(T.L2Distance(), tr).pairwise(S, S))

@@ -6,7 +6,7 @@ that uses them.
 """
 from . import envs  # registers the tsdl/ domains with gymnasium
 from .data import Transitions, collect
-from .distances import Distance, GraphDistance, L2Distance, NeighborIndex
+from .distances import Distance, EpisodeBound, GraphDistance, L2Distance, NeighborIndex
 from .dknn import DkNN
 from .evaluation import evaluate
 from .graph import TSDLGraph, sparsify
@@ -15,5 +15,5 @@ from .quasimetric import QuasimetricDistance, load
 __version__ = "0.1.0"
 
 __all__ = ["Transitions", "collect", "TSDLGraph", "sparsify", "Distance", "NeighborIndex",
-           "GraphDistance", "L2Distance", "QuasimetricDistance", "load", "DkNN", "evaluate", "envs",
+           "GraphDistance", "L2Distance", "EpisodeBound", "QuasimetricDistance", "load", "DkNN", "evaluate", "envs",
            "__version__"]

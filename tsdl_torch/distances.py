@@ -298,3 +298,127 @@ class _GraphIndex(NeighborIndex):
             self._rows(lm.ravel(), k)
             d[~obs], i[~obs] = merge_landmarks(lm, off, self._d, self._i, k)
         return d, i
+
+
+class EpisodeBound(Distance):
+    """A distance capped by the steps along the batch's own episodes.
+
+    Every transition edge of the TSDL graph weighs 1, so if state y comes j steps after state x
+    in one of the batch's episodes, the exact distance from x to y is at most j. This wrapper
+    answers ``min(distance(x, y), j)`` for such pairs and ``distance(x, y)`` for every other
+    pair. It keeps no graph: only the order of the batch's states, which DkNN holds anyway. It
+    is meant for learned distances (``QuasimetricDistance``), whose k nearest samples of a batch
+    state often miss its own successors; an exact ``GraphDistance`` already obeys the bound, and
+    on ``L2Distance`` a step count is in the wrong unit. The result is not a quasimetric (a path
+    that mixes the two may break the triangle inequality); DkNN does not need one.
+
+    Measured on Acrobot (``docs/quasimetric.md``): it raises a 4-minute IQE model's recall of the
+    true 5 nearest samples from 0.29 to 0.47, but DkNN with it scored lower on three 4-minute
+    fits (and higher on one poor 10-minute fit), so nothing applies it by default.
+
+    A state counts as a batch state when it equals (exactly) an observation or next observation
+    of ``transitions``; a state that occurs more than once keeps one occurrence (the bound from
+    it is still an upper bound on the exact distance). Novel states get ``distance`` alone.
+
+    Parameters
+    ----------
+    distance : Distance
+    transitions : Transitions
+        With ``episodes``; each episode's rows in time order (each next observation is the next
+        row's observation), as ``collect`` returns them.
+    """
+
+    _EPISODE_STRIDE = 1 << 32  # position = episode * stride + step: one integer per state
+
+    def __init__(self, distance, transitions):
+        from .data import Transitions
+        from .graph import RowLookup
+        if not isinstance(distance, Distance):
+            raise ValueError(f"distance must be a tsdl_torch Distance; got {type(distance).__name__}")
+        if not isinstance(transitions, Transitions):
+            raise ValueError(f"transitions must be a Transitions batch; got "
+                             f"{type(transitions).__name__}")
+        if transitions.episodes is None:
+            raise ValueError("transitions must carry episodes (Transitions(..., episodes=...)) "
+                             "for the steps along them; got episodes=None")
+        if distance.dim is not None and distance.dim != transitions.state_dim:
+            raise ValueError(f"transitions must have states of dimension {distance.dim} like the "
+                             f"distance; got {transitions.state_dim}")
+        self.distance, self.dim = distance, transitions.state_dim
+        ep = np.asarray(transitions.episodes, np.int64)
+        order = np.argsort(ep, kind="stable")  # each episode's rows, in their batch order
+        first = np.r_[True, ep[order][1:] != ep[order][:-1]]
+        step = np.arange(len(ep)) - np.maximum.accumulate(np.where(first, np.arange(len(ep)), 0))
+        cont = ~first[1:]
+        broken = np.flatnonzero(cont & np.any(transitions.next_observations[order[:-1]]
+                                              != transitions.observations[order[1:]], axis=1))
+        if len(broken):
+            i = order[broken[0]]
+            raise ValueError(f"transitions must list each episode in time order; episode "
+                             f"{ep[i]}: row {i}'s next observation is not the observation of "
+                             f"row {order[broken[0] + 1]}, its episode's next row")
+        pos = np.empty(len(ep), np.int64)
+        pos[order] = (ep[order] - ep.min()) * self._EPISODE_STRIDE + step
+        # a next observation is its episode's next observation, at the same position, except
+        # at the episode's end
+        self._lookup = RowLookup(np.concatenate([transitions.observations,
+                                                 transitions.next_observations]),
+                                 np.concatenate([pos, pos + 1]))
+
+    def __repr__(self):
+        return f"EpisodeBound({self.distance!r})"
+
+    def _steps(self, px, py):
+        """Steps from the positions ``px`` ``(n, 1)`` to ``py`` (broadcasting with it): inf where
+        the second state does not follow the first in one episode, or either is not a batch
+        state (position -1)."""
+        j = py - px
+        same = px // self._EPISODE_STRIDE == py // self._EPISODE_STRIDE
+        ok = (px >= 0) & (py >= 0) & same & (j >= 0)
+        return np.where(ok, j, np.inf)
+
+    def pairwise(self, X, Y):
+        X, Y = self._states(X, "X"), self._states(Y, "Y")
+        return np.minimum(self.distance.pairwise(X, Y),
+                          self._steps(self._lookup(X)[:, None], self._lookup(Y)[None, :]))
+
+    def index(self, targets):
+        return _EpisodeBoundIndex(self, self._states(targets, "targets"))
+
+
+class _EpisodeBoundIndex(NeighborIndex):
+    """The base index's k nearest, each capped by its steps, merged with the k targets that
+    follow the query soonest in its episode. That merge is exact for an exact base search: a
+    target outside the base's k nearest is at least the base's k-th distance away, so it enters
+    the merged k nearest only through its step count."""
+
+    def __init__(self, bound, targets):
+        self.bound, self.n_targets = bound, len(targets)
+        self.base = bound.distance.index(targets)
+        self.pos = bound._lookup(targets)
+        known = np.flatnonzero(self.pos >= 0)
+        self.by_pos = known[np.argsort(self.pos[known], kind="stable")]
+        self.sorted_pos = self.pos[self.by_pos]
+
+    def query(self, X, k):
+        _check_k(k)
+        X = self.bound._states(X, "X")
+        d, i = self.base.query(X, k)
+        px = self.bound._lookup(X)
+        if len(self.by_pos) == 0 or not (px >= 0).any():
+            return d, i
+        px = px[:, None]
+        d = np.minimum(d, np.where(i >= 0, self.bound._steps(px, self.pos[np.maximum(i, 0)]),
+                                   np.inf))
+        # the k targets that follow each query soonest in its episode
+        at = np.searchsorted(self.sorted_pos, px[:, 0])[:, None] + np.arange(k)
+        past = at >= len(self.sorted_pos)
+        at = np.minimum(at, len(self.sorted_pos) - 1)
+        cand = self.by_pos[at]
+        steps = self.bound._steps(px, self.sorted_pos[at])
+        steps[past] = np.inf
+        steps[(cand[:, :, None] == i[:, None, :]).any(-1)] = np.inf  # already merged above
+        D = np.concatenate([d, steps], 1)
+        Ix = np.concatenate([i, np.where(np.isfinite(steps), cand, -1)], 1)
+        o = np.argsort(D, 1, kind="stable")[:, :k]
+        return np.take_along_axis(D, o, 1), np.take_along_axis(Ix, o, 1)
