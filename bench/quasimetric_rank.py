@@ -17,7 +17,8 @@ the model ranks the true 5 nearest samples of the held-out pairs' sources and ho
 its own 5 nearest are, with plain standardised L2 for scale and the model capped by the steps
 along the batch's episodes (``EpisodeBound``, as DkNN can use it). ``--noise`` adds the recall that
 the exact distances reach under independent per-pair noise of a given size, which calibrates
-the recall goal against the error goal; ``--minutes 0`` stops after the profile.
+the recall goal against the error goal; ``--decorr W`` adds a decorrelation loss on the latents;
+``--minutes 0`` stops after the profile.
 """
 import argparse
 import math
@@ -66,6 +67,19 @@ def rank_loss(model, data, rng, states, latents, tau, n_src=8, kind="kl", cfg=No
     return (p * (torch.log(p.clamp_min(1e-30)) - log_q)).sum(1).mean()
 
 
+def decorrelation_loss(model, states, nodes, rng, n=1024):
+    """VICReg's variance and covariance terms on the latents of ``n`` random training states:
+    a hinge keeping each coordinate's std at least 1, and the squared off-diagonal covariances
+    over the latent size (a screen against the flat latent: 8 principal axes hold 99.8 % of
+    its variance)."""
+    z = model.encode(states[torch.as_tensor(rng.choice(nodes, n, replace=False))])
+    z = z - z.mean(0)
+    std = torch.sqrt(z.var(0) + 1e-4)
+    cov = z.T @ z / (n - 1)
+    off = cov - torch.diag(torch.diag(cov))
+    return torch.relu(1 - std).mean() + (off ** 2).sum() / z.shape[1]
+
+
 def rank_profile(model, data, tr, k=5):
     """Where the model ranks each held-out source's true k nearest samples (per action), the
     true distances of the model's own k nearest (what DkNN averages over), and the same two
@@ -95,6 +109,9 @@ def rank_profile(model, data, tr, k=5):
         total += int(finite.sum())
     ranks = np.concatenate(ranks)
     d = np.concatenate(dists)
+    ev = np.linalg.eigvalsh(np.cov(Z[data.train_nodes].T))[::-1]
+    print(f"latents of the training states: {ev[:8].sum() / ev.sum():.4f} of the variance on 8 "
+          f"principal axes; coordinate std median {np.median(Z[data.train_nodes].std(0)):.3f}")
     print(f"true {k} nearest samples (per action), median distance: "
           f"{np.round(np.median(d, 0), 2).tolist()}")
     print(f"the model's rank of the true {k} nearest samples (0 = first), median: "
@@ -161,6 +178,9 @@ def main(argv=None):
     p.add_argument("--minutes", type=float, default=4.0)
     p.add_argument("--lr", type=float, default=5e-4, help="start of a cosine to lr / 20")
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--decorr", type=float, default=0.0, metavar="W",
+                   help="add W x a decorrelation loss on the latents (VICReg's variance and "
+                        "covariance terms)")
     p.add_argument("--fixed-pool", type=int, metavar="N",
                    help="a capacity test: N training sources, never replaced, for the global "
                         "pairs and the ranking loss alike (the seen recall is then of them)")
@@ -202,6 +222,8 @@ def main(argv=None):
         if step > 0 and step % cfg.refresh_every == 0 and not a.fixed_pool:
             data.refresh_pool(rng, cfg.source_pool, cfg.refresh_count)
         loss = _step(model, data, rng, states, cfg, d_hi, "cpu", "fp32")
+        if a.decorr > 0:
+            loss = loss + a.decorr * decorrelation_loss(model, states, data.train_nodes, rng)
         if a.weight > 0:
             if step % 100 == 0:
                 with torch.no_grad():
