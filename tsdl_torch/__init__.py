@@ -15,5 +15,5 @@ from .quasimetric import QuasimetricDistance, load
 __version__ = "0.1.0"
 
 __all__ = ["Transitions", "collect", "TSDLGraph", "sparsify", "Distance", "NeighborIndex",
-           "GraphDistance", "L2Distance", "EpisodeBound", "QuasimetricDistance", "load", "DkNN", "evaluate", "envs",
-           "__version__"]
+           "GraphDistance", "L2Distance", "EpisodeBound", "QuasimetricDistance", "load", "DkNN",
+           "evaluate", "envs", "__version__"]

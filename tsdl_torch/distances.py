@@ -1,4 +1,5 @@
-"""The one distance interface, and its exact implementations (L2 and the TSDL graph).
+"""The one distance interface, its exact implementations (L2 and the TSDL graph), and
+``EpisodeBound``, which caps any distance by the steps along the batch's own episodes.
 
 Every distance answers two questions, so that DkNN, the benchmarks and the experiments never ask
 which kind they hold:
@@ -334,7 +335,8 @@ class EpisodeBound(Distance):
         from .data import Transitions
         from .graph import RowLookup
         if not isinstance(distance, Distance):
-            raise ValueError(f"distance must be a tsdl_torch Distance; got {type(distance).__name__}")
+            raise ValueError(f"distance must be a tsdl_torch Distance; got "
+                             f"{type(distance).__name__}")
         if not isinstance(transitions, Transitions):
             raise ValueError(f"transitions must be a Transitions batch; got "
                              f"{type(transitions).__name__}")
