@@ -95,14 +95,15 @@ def rank_profile(model, data, tr, k=5):
     hits = dict.fromkeys(found, 0)
     total = 0
     for nodes, order, finite in data.knn_truth["pairs"]:
-        by_model = np.argsort(model.latent_pairwise(Z[src], Z[nodes]), 1)
+        P = model.latent_pairwise(Z[src], Z[nodes])
+        by_model = np.argsort(P, 1)
         ranks.append(np.take_along_axis(np.argsort(by_model, 1), order, 1)[finite.all(1)])
         dists.append(np.take_along_axis(rows[:, nodes], order, 1))
         L = (((states[src, None] - states[None, nodes]) / std) ** 2).sum(-1)
         tops = {"model": by_model[:, :k],  # sets: the recall count needs no order
                 "L2": np.argpartition(L, k, 1)[:, :k],
-                "model + episode bound": np.argpartition(
-                    bound.pairwise(states[src], states[nodes]), k, 1)[:, :k]}
+                "model + episode bound": np.argpartition(  # the same P, capped
+                    np.minimum(P, bound.steps(states[src], states[nodes])), k, 1)[:, :k]}
         for name, top in tops.items():
             hits[name] += topk_hits(order, finite, top)[0]
             found[name].append(np.take_along_axis(rows[:, nodes], top, 1))

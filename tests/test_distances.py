@@ -189,6 +189,7 @@ def test_episode_bound_caps_pairs_along_an_episode_and_nothing_else(rng):
     steps[1, 4] = 12
     steps[2, 3] = 1
     np.testing.assert_array_equal(D, np.minimum(L, steps))
+    np.testing.assert_array_equal(eb.steps(X, Y), steps)
     assert D[1, 0] == L[1, 0]  # backwards along the episode: the base alone
     assert np.all(D[3] == L[3]) and np.all(D[:, 5] == L[:, 5])  # a novel state: the base alone
 

@@ -379,10 +379,20 @@ class EpisodeBound(Distance):
         ok = (px >= 0) & (py >= 0) & same & (j >= 0)
         return np.where(ok, j, np.inf)
 
+    def steps(self, X, Y):
+        """The bound alone: steps from each row of X to each row of Y along one of the batch's
+        episodes, inf where there is none (so ``pairwise`` is ``min(distance.pairwise, steps)``,
+        and a caller that holds the base matrix already caps it without computing it again).
+
+        Shape:
+            X: ``(n, d)``, Y: ``(m, d)`` -> ``(n, m)`` float.
+        """
+        X, Y = self._states(X, "X"), self._states(Y, "Y")
+        return self._steps(self._lookup(X)[:, None], self._lookup(Y)[None, :])
+
     def pairwise(self, X, Y):
         X, Y = self._states(X, "X"), self._states(Y, "Y")
-        return np.minimum(self.distance.pairwise(X, Y),
-                          self._steps(self._lookup(X)[:, None], self._lookup(Y)[None, :]))
+        return np.minimum(self.distance.pairwise(X, Y), self.steps(X, Y))
 
     def index(self, targets):
         return _EpisodeBoundIndex(self, self._states(targets, "targets"))
