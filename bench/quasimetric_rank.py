@@ -17,7 +17,9 @@ the model ranks the true 5 nearest samples of the held-out pairs' sources and ho
 its own 5 nearest are, with plain standardised L2 for scale and the model capped by the steps
 along the batch's episodes (``EpisodeBound``, as DkNN can use it). ``--noise`` adds the recall that
 the exact distances reach under independent per-pair noise of a given size, which calibrates
-the recall goal against the error goal; ``--decorr W`` adds a decorrelation loss on the latents;
+the recall goal against the error goal; ``--resolution`` adds the recall of the exact
+distances with the source, the sample or both replaced by their r-th nearest state (what the
+encoder's resolution allows); ``--decorr W`` adds a decorrelation loss on the latents;
 ``--minutes 0`` stops after the profile.
 """
 import argparse
@@ -168,6 +170,57 @@ def noise_profile(data, k=5, reps=3, seed=0):
         print(f"absolute noise, std {s} transitions: recall {r:.3f}")
 
 
+def resolution_profile(data, split="pairs", ranks=(1, 2, 4, 8), k=5, smooth=4):
+    """The k-nearest recall of a model that knew every distance exactly but resolved states
+    only to within their r-th nearest other state (standardised L2 over all graph states):
+    the source, the sample or both replaced by it, then ranked by the exact distance. And the
+    recall of a smoother over the ``smooth`` nearest of both ends (the mean of log(1 + d) over
+    those pairs, the source and sample themselves left out), which is what a regressor that
+    generalises from neighbouring states approaches. The ceiling on the recall that the
+    resolution of "Why the error flattens" (docs) allows, on the sources of ``split``."""
+    from scipy.spatial import cKDTree
+
+    from tsdl_torch.quasimetric.targets import _rows
+    g = data.gd.graph
+    S = g.states_
+    std = S.std(0)
+    Z = S / np.where(std > 0, std, 1.0)
+    src, rows = data.knn_queries[split]
+    R = max(max(ranks), smooth)
+    _, nbr = cKDTree(Z).query(Z, k=R + 1)
+    own = nbr == np.arange(len(S))[:, None]
+    # drop each state itself (not always column 0 where states repeat exactly)
+    nbr = np.array([r[~o][:R] for r, o in zip(nbr, own)])
+    moved_rows = {r: _rows(g.adjacency_, nbr[src, r - 1])
+                  for r in sorted(set(ranks) | set(range(1, smooth + 1)))}
+    groups = data.knn_truth[split]
+
+    def recall(score):
+        hits = total = 0
+        for nodes, order, finite in groups:
+            h, n = topk_hits(order, finite, np.argsort(score(nodes), 1, kind="stable")[:, :k])
+            hits, total = hits + h, total + n
+        return hits / total
+
+    print(f"the recall of the exact distance at a resolution of the r-th nearest state "
+          f"(k={k}; the {len(src)} sources of the {split} split):")
+    print("| r | source replaced | sample replaced | both replaced |")
+    print("|---|---|---|---|")
+    for r in ranks:
+        out = [recall(lambda nodes: moved_rows[r][:, nodes]),
+               recall(lambda nodes: rows[:, nbr[nodes, r - 1]]),
+               recall(lambda nodes: moved_rows[r][:, nbr[nodes, r - 1]])]
+        print(f"| {r} | " + " | ".join(f"{x:.3f}" for x in out) + " |")
+
+    def smoothed(nodes):
+        logs = [np.log1p(np.minimum(moved_rows[i][:, nbr[nodes, j]], 1e4))
+                for i in range(1, smooth + 1) for j in range(smooth)]
+        return np.mean(logs, 0)
+
+    print(f"mean of log(1 + d) over the {smooth} nearest of both ends: recall "
+          f"{recall(smoothed):.3f}")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("model", help="a model fitted by bench/quasimetric.py --save")
@@ -185,6 +238,9 @@ def main(argv=None):
     p.add_argument("--fixed-pool", type=int, metavar="N",
                    help="a capacity test: N training sources, never replaced, for the global "
                         "pairs and the ranking loss alike (the seen recall is then of them)")
+    p.add_argument("--resolution", action="store_true",
+                   help="also print the recall of the exact distances at the resolution of "
+                        "the r-th nearest state")
     p.add_argument("--noise", action="store_true",
                    help="also print the recall of the exact distances under per-pair noise")
     a = p.parse_args(argv)
@@ -213,6 +269,9 @@ def main(argv=None):
     rank_profile(model, data, tr)
     if a.noise:
         noise_profile(data)
+    if a.resolution:
+        for split in data.knn_queries:
+            resolution_profile(data, split)
     show("start")
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=cfg.weight_decay)
     t0, step, latents = time.perf_counter(), 0, None
