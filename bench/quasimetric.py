@@ -112,15 +112,11 @@ def pool_recalls(model, tr, seed, pools, k=5):
     targets = tr.observations[tr.actions == 0]
     queries = tr.observations[np.random.default_rng(seed).choice(len(tr), 200, replace=False)]
     _, exhaustive = model.index(targets, search="exhaustive").query(queries, k)
-    kept, out = model.config["pool"], []
-    try:
-        for pool in pools:
-            model.config["pool"] = pool
-            _, found = model.index(targets, search="pool").query(queries, k)
-            hits, total = topk_hits(exhaustive, exhaustive >= 0, found)
-            out.append(hits / total)
-    finally:
-        model.config["pool"] = kept
+    out = []
+    for pool in pools:
+        _, found = model.index(targets, search="pool", pool=pool).query(queries, k)
+        hits, total = topk_hits(exhaustive, exhaustive >= 0, found)
+        out.append(hits / total)
     return out
 
 

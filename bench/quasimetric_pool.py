@@ -47,14 +47,14 @@ def main(argv=None):
     queries = tr.observations[np.random.default_rng(a.data_seed).choice(len(tr), 200,
                                                                       replace=False)[:100]]
     for pool, recall in zip(a.pools, pool_recalls(model, tr, a.data_seed, a.pools)):
-        model.config["pool"] = pool
-        index = model.index(targets, search="pool")
+        index = model.index(targets, search="pool", pool=pool)
         index.query(queries[:1], 5)  # compile and warm up
         t0 = time.perf_counter()
         for x in queries:
             index.query(x[None], 5)
         row = dict(pool=pool, recall=float(recall),
                    ms_per_query=1000 * (time.perf_counter() - t0) / len(queries))
+        model.config["pool"] = pool  # DkNN searches with the model's own pool
         t0 = time.perf_counter()
         dknn = T.DkNN(model, tr, k=5).fit()
         row["dknn_fit_seconds"] = time.perf_counter() - t0

@@ -82,6 +82,26 @@ def decorrelation_loss(model, states, nodes, rng, n=1024):
     return torch.relu(1 - std).mean() + (off ** 2).sum() / z.shape[1]
 
 
+def standardised(data):
+    """The graph's states divided by the training states' std, as the encoder standardises
+    them (the mean does not change an L2 distance)."""
+    states = data.gd.graph.states_
+    std = states[data.train_nodes].std(0)
+    return states / np.where(std > 0, std, 1.0)
+
+
+def recall_of(truth, score, k=5, reps=1):
+    """The k-nearest recall of ranking each group's targets by ``score(nodes)`` (a matrix of
+    the sources against ``nodes``), over ``truth`` (``data.knn_truth[split]``); ``reps``
+    evaluations of a random ``score`` are pooled."""
+    hits = total = 0
+    for nodes, order, finite in truth:
+        for _ in range(reps):
+            h, n = topk_hits(order, finite, np.argsort(score(nodes), 1, kind="stable")[:, :k])
+            hits, total = hits + h, total + n
+    return hits / total
+
+
 def rank_profile(model, data, tr, k=5):
     """Where the model ranks each held-out source's true k nearest samples (per action), the
     true distances of the model's own k nearest (what DkNN averages over), and the same two
@@ -91,7 +111,7 @@ def rank_profile(model, data, tr, k=5):
     src, rows = data.knn_queries["pairs"]
     Z = model.state_set(states).Z
     bound = T.EpisodeBound(model, tr)
-    std = np.where(states[data.train_nodes].std(0) > 0, states[data.train_nodes].std(0), 1.0)
+    Zs = standardised(data)
     ranks, dists = [], []
     found = {"model": [], "L2": [], "model + episode bound": []}  # true d of each one's k nearest
     hits = dict.fromkeys(found, 0)
@@ -101,7 +121,7 @@ def rank_profile(model, data, tr, k=5):
         by_model = np.argsort(P, 1)
         ranks.append(np.take_along_axis(np.argsort(by_model, 1), order, 1)[finite.all(1)])
         dists.append(np.take_along_axis(rows[:, nodes], order, 1))
-        L = (((states[src, None] - states[None, nodes]) / std) ** 2).sum(-1)
+        L = ((Zs[src, None] - Zs[None, nodes]) ** 2).sum(-1)
         tops = {"model": by_model[:, :k],  # sets: the recall count needs no order
                 "L2": np.argpartition(L, k, 1)[:, :k],
                 "model + episode bound": np.argpartition(  # the same P, capped
@@ -143,20 +163,18 @@ def noise_profile(data, k=5, reps=3, seed=0):
     Also how many samples tie with the k-th nearest (a tie makes the true k nearest ambiguous)."""
     rng = np.random.default_rng(seed)
     src, rows = data.knn_queries["pairs"]
-    groups = [(rows[:, nodes], order, finite) for nodes, order, finite in data.knn_truth["pairs"]]
-    ties = np.concatenate([((d <= np.take_along_axis(d, order[:, -1:], 1)) & np.isfinite(d))
-                           .sum(1) for d, order, _ in groups])
+    truth = data.knn_truth["pairs"]
+    ties = []
+    for nodes, order, _ in truth:
+        d = rows[:, nodes]
+        ties.append(((d <= np.take_along_axis(d, order[:, -1:], 1)) & np.isfinite(d)).sum(1))
+    ties = np.concatenate(ties)
     print(f"samples within the k-th nearest's distance (k={k}; more than {k} means ties): "
           f"median {np.median(ties):.0f}, mean {ties.mean():.2f}, share of rows with ties "
           f"{(ties > k).mean():.3f}")
 
     def recall(perturb):
-        hits = total = 0
-        for d, order, finite in groups:
-            for _ in range(reps):
-                h, n = topk_hits(order, finite, np.argsort(perturb(d), 1, kind="stable")[:, :k])
-                hits, total = hits + h, total + n
-        return hits / total
+        return recall_of(truth, lambda nodes: perturb(rows[:, nodes]), k, reps)
 
     for err in (0.02, 0.05, 0.10, 0.20, 0.30):
         # |exp(s z) - 1| <= err for z ~ N(0, 1) iff log(1 - err) / s <= z <= log1p(err) / s:
@@ -172,7 +190,7 @@ def noise_profile(data, k=5, reps=3, seed=0):
 
 def resolution_profile(data, split="pairs", ranks=(1, 2, 4, 8), k=5, smooth=4):
     """The k-nearest recall of a model that knew every distance exactly but resolved states
-    only to within their r-th nearest other state (standardised L2 over all graph states):
+    only to within their r-th nearest other state (in L2 of the standardised states):
     the source, the sample or both replaced by it, then ranked by the exact distance. And the
     recall of a smoother over the ``smooth`` nearest of both ends (the mean of log(1 + d) over
     those pairs, the source and sample themselves left out), which is what a regressor that
@@ -181,26 +199,20 @@ def resolution_profile(data, split="pairs", ranks=(1, 2, 4, 8), k=5, smooth=4):
     from scipy.spatial import cKDTree
 
     from tsdl_torch.quasimetric.targets import _rows
-    g = data.gd.graph
-    S = g.states_
-    std = S.std(0)
-    Z = S / np.where(std > 0, std, 1.0)
+    Z = standardised(data)
     src, rows = data.knn_queries[split]
     R = max(max(ranks), smooth)
     _, nbr = cKDTree(Z).query(Z, k=R + 1)
-    own = nbr == np.arange(len(S))[:, None]
-    # drop each state itself (not always column 0 where states repeat exactly)
-    nbr = np.array([r[~o][:R] for r, o in zip(nbr, own)])
-    moved_rows = {r: _rows(g.adjacency_, nbr[src, r - 1])
+    # drop each state itself (not always column 0 where states repeat exactly): a stable sort
+    # of "is itself" moves it last and keeps the order of the others
+    keep = np.argsort(nbr == np.arange(len(Z))[:, None], axis=1, kind="stable")[:, :R]
+    nbr = np.take_along_axis(nbr, keep, 1)
+    moved_rows = {r: _rows(data.gd.graph.adjacency_, nbr[src, r - 1])
                   for r in sorted(set(ranks) | set(range(1, smooth + 1)))}
-    groups = data.knn_truth[split]
+    truth = data.knn_truth[split]
 
     def recall(score):
-        hits = total = 0
-        for nodes, order, finite in groups:
-            h, n = topk_hits(order, finite, np.argsort(score(nodes), 1, kind="stable")[:, :k])
-            hits, total = hits + h, total + n
-        return hits / total
+        return recall_of(truth, score, k)
 
     print(f"the recall of the exact distance at a resolution of the r-th nearest state "
           f"(k={k}; the {len(src)} sources of the {split} split):")

@@ -190,6 +190,16 @@ def test_pool_search_agrees_with_exhaustive_on_a_small_problem():
     assert recall >= 0.95  # the target, on 64 latent-nearest candidates of 400
     d, i = m.index(targets[:3]).query(queries[:2], 5)  # fewer targets than k: padded
     assert (i[:, 3:] == -1).all() and np.isinf(d[:, 3:]).all()
+    # a pool of this index alone: all 400 targets is the exhaustive search, 5 candidates miss
+    # some of the top 5; the model's own pool is untouched
+    d_all, _ = m.index(targets, search="pool", pool=400).query(queries, 5)
+    np.testing.assert_allclose(d_all, d_ex, rtol=1e-6)
+    d_5, _ = m.index(targets, search="pool", pool=5).query(queries, 5)
+    assert (d_5 >= d_ex - 1e-9).all() and not np.allclose(d_5, d_ex, rtol=1e-6)
+    assert m.config["pool"] == 64
+    np.testing.assert_array_equal(m.index(targets, pool=64).query(queries, 5)[1], i_pool)
+    with pytest.raises(ValueError, match="pool"):
+        m.index(targets, pool=0)
 
 
 def test_pool_candidates_are_the_latent_nearest_on_the_kept_axes():

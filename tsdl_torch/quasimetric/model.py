@@ -216,14 +216,17 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
         changed since."""
         return _StateSet(self, self._states(states, "states"), latents)
 
-    def index(self, targets, search="auto"):
-        """k-nearest search over ``targets``; ``search`` is "auto", "pool" or "exhaustive".
+    def index(self, targets, search="auto", pool=None):
+        """k-nearest search over ``targets``; ``search`` is "auto", "pool" or "exhaustive";
+        ``pool``: the candidate pool of this index (default: the model's ``pool``).
 
         The search, and the distances it returns, are the encoder's even for states a table
         holds: the table ranks near neighbours worse than the encoder and has no cheap
         candidate bound (docs/quasimetric.md, "The state table"), so DkNN is unchanged by it."""
         check_choice(search, "search", ("auto", "pool", "exhaustive"))
-        return _LatentIndex(self, self._states(targets, "targets"), search)
+        pool = self.config["pool"] if pool is None else check_scalar(pool, "pool",
+                                                                      numbers.Integral, low=1)
+        return _LatentIndex(self, self._states(targets, "targets"), search, pool)
 
     # -- training and files ----------------------------------------------------------------------
     def fit(self, graph_distance, transitions=None, **train_options):
@@ -382,10 +385,10 @@ def load(path, device=None):
 class _LatentIndex(NeighborIndex):
     """Targets encoded once; queries re-rank a latent-space candidate pool (or go exhaustive)."""
 
-    def __init__(self, model, targets, search):
+    def __init__(self, model, targets, search, pool):
         self.model = model
         self.n_targets = len(targets)
-        self.search = search
+        self.search, self.pool = search, pool
         self.latents_ = model.latents(targets)
         # the candidate space: the principal axes of the target latents that hold all but 1e-4
         # of their variance (a trained encoder's latents are nearly flat: 41 of 256 axes on
@@ -425,7 +428,7 @@ class _LatentIndex(NeighborIndex):
         n, m = len(X), self.n_targets
         kk = min(k, m)
         # a query costs a pass over every target exhaustively, over `pool` of them otherwise
-        small = m <= max(self.model.config["exhaustive_targets"], self.model.config["pool"])
+        small = m <= max(self.model.config["exhaustive_targets"], self.pool)
         if self.search == "exhaustive" or (self.search == "auto" and small):
             d = np.empty((n, kk))
             i = np.empty((n, kk), np.int64)
@@ -434,7 +437,7 @@ class _LatentIndex(NeighborIndex):
                 D = self.model.latent_pairwise(ZX[s:s + rows], self.latents_)
                 d[s:s + rows], i[s:s + rows] = _topk(D, kk)
         else:
-            c = min(max(self.model.config["pool"], kk), m)
+            c = min(max(self.pool, kk), m)
             cand = self.candidates(ZX, c)
             q = np.repeat(np.arange(n), c)
             D = self.model.latent_pairs(ZX, self.latents_, q, cand.ravel()).reshape(n, c)
