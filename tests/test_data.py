@@ -81,3 +81,49 @@ def test_collect_is_reproducible_and_well_formed():
     np.testing.assert_array_equal(a.next_observations[:-1][inside], a.observations[1:][inside])
     with pytest.raises(ValueError, match="n_episodes"):
         T.collect("tsdl/CartPole-v0", 0, seed=0)
+
+
+def test_continuous_actions_are_kept_as_rows():
+    kw = good()
+    acts = np.random.default_rng(1).uniform(-1, 1, size=(4, 2))
+    t = T.Transitions(**{**kw, "actions": acts})
+    assert not t.discrete and t.action_dim == 2 and t.n_actions is None
+    assert t.actions.dtype == np.float64 and t.actions.shape == (4, 2)
+    assert "action_dim=2" in repr(t)
+    one = T.Transitions(**{**kw, "actions": acts[:, :1]})  # a 1-D continuous action is (n, 1)
+    assert one.action_dim == 1 and not one.discrete
+    d = T.Transitions(**kw)
+    assert d.discrete and d.action_dim is None and d.n_actions == 2
+    assert t.subset([0, 2]).action_dim == 2
+
+
+@pytest.mark.parametrize("actions,kw,match", [
+    (np.full((4, 2), np.nan), {}, "actions must be finite; row 0"),
+    (np.zeros((3, 2)), {}, "actions must have 4 rows"),
+    (np.zeros((4, 0)), {}, "at least one coordinate"),
+    (np.zeros((4, 2, 1)), {}, r"actions must have shape \(4,\) \(discrete\) or \(4, action_dim\)"),
+    (np.zeros((4, 2)), {"n_actions": 3}, "n_actions is only for discrete actions"),
+    (np.array([[1j, 0]] * 4), {}, "actions must be real"),
+])
+def test_bad_continuous_actions(actions, kw, match):
+    with pytest.raises(ValueError, match=match):
+        T.Transitions(**{**good(), "actions": actions}, **kw)
+
+
+def test_save_load_keeps_the_kind_of_action(tmp_path):
+    acts = np.linspace(-1, 1, 4)[:, None]
+    c = T.Transitions(**{**good(), "actions": acts})
+    c.save(tmp_path / "c.npz")
+    u = T.Transitions.load(tmp_path / "c.npz")
+    assert not u.discrete and u.action_dim == 1
+    np.testing.assert_array_equal(u.actions, acts)
+    d = T.Transitions(**{**good(), "actions": np.array([0.0, 1.0, 1.0, 0.0])}, n_actions=4)
+    d.save(tmp_path / "d.npz")
+    v = T.Transitions.load(tmp_path / "d.npz")
+    assert v.discrete and v.n_actions == 4 and v.actions.dtype == np.int64
+
+
+def test_collect_takes_box_action_spaces():
+    t = T.collect("Pendulum-v1", 1, seed=0)
+    assert not t.discrete and t.action_dim == 1 and len(t) == 200
+    assert np.all(np.abs(t.actions) <= 2.0)

@@ -190,3 +190,15 @@ def test_swapped_neighbour_tables_are_solved_on_the_same_operator(rng):
     np.testing.assert_allclose(longer.bellman(longer.q_), longer.q_, atol=1e-8)
     # the original's operator keeps its own tables (the copy shares no array it changed)
     np.testing.assert_allclose(a.bellman(a.q_), a.q_, atol=1e-8)
+
+
+def test_dknn_refuses_continuous_actions_and_points_to_discretising():
+    rng = np.random.default_rng(0)
+    obs = rng.normal(size=(6, 2))
+    tr = T.Transitions(obs, rng.uniform(-1, 1, size=(6, 1)), np.zeros(6), obs + 0.1,
+                       np.zeros(6, bool), np.zeros(6, bool))
+    g = T.TSDLGraph.build(tr, 0.5)  # the graph and the distances ignore actions
+    with pytest.raises(ValueError, match="DkNN needs discrete actions.*Pendulum"):
+        T.DkNN(T.GraphDistance(g), tr)
+    with pytest.raises(ValueError, match="DkNN needs discrete actions"):
+        T.DkNN(T.L2Distance(), tr)

@@ -1,4 +1,8 @@
-"""Batches of transitions: validated arrays, ``.npz`` save/load, and random-policy collection."""
+"""Batches of transitions: validated arrays, ``.npz`` save/load, and random-policy collection.
+
+Actions are discrete (integers of shape ``(N,)``) or continuous (floats of shape
+``(N, action_dim)``); the graph and every distance ignore them, DkNN needs discrete ones.
+"""
 from __future__ import annotations
 
 import numbers
@@ -18,18 +22,31 @@ class Transitions:
     Parameters
     ----------
     observations, next_observations : array of shape (N, d), finite floats
-    actions : array of shape (N,), non-negative integers (integral floats are accepted)
+    actions : array of shape (N,) or (N, action_dim)
+        Discrete actions: a 1-D array of non-negative integers (integral floats are accepted).
+        Continuous actions: a 2-D array of finite floats, one row per transition (a 1-D
+        continuous action has shape ``(N, 1)``).
     rewards : array of shape (N,), finite floats
     terminated, truncated : array of shape (N,), booleans (0/1 accepted). ``terminated`` means
         ``s'`` is terminal (DkNN does not bootstrap from it); ``truncated`` means the episode was
         cut by a time limit after this step (DkNN does bootstrap).
     n_actions : int, optional
-        Size of the action space; defaults to ``max(actions) + 1``. Actions must be below it.
+        Size of a discrete action space; defaults to ``max(actions) + 1``. Actions must be below
+        it. Not allowed with continuous actions.
     episodes : array of shape (N,), optional
         Episode index of every transition (``collect`` fills it; it defines held-out trajectories).
 
     Every array is checked when the batch is made; bad input raises ``ValueError`` naming the
     field and the offending value.
+
+    Attributes
+    ----------
+    discrete : bool
+        Whether the actions are discrete.
+    n_actions : int or None
+        Size of the discrete action space (``None`` for continuous actions).
+    action_dim : int or None
+        Length of a continuous action (``None`` for discrete actions).
     """
 
     def __init__(self, observations, actions, rewards, next_observations, terminated, truncated,
@@ -44,15 +61,7 @@ class Transitions:
                              f"got {len(nxt)}")
         self.observations = obs
         self.next_observations = nxt
-        self.actions = _int_vector(actions, "actions", n)
-        if (self.actions < 0).any():
-            raise ValueError(f"actions must be >= 0; got {int(self.actions.min())}")
-        if n_actions is None:
-            n_actions = int(self.actions.max()) + 1
-        self.n_actions = check_scalar(n_actions, "n_actions", numbers.Integral, low=1)
-        if (self.actions >= self.n_actions).any():
-            raise ValueError(f"actions must be in [0, {self.n_actions - 1}] (n_actions="
-                             f"{self.n_actions}); got {int(self.actions.max())}")
+        self.actions, self.n_actions = _actions(actions, n, n_actions)
         self.rewards = _float_vector(rewards, "rewards", n)
         self.terminated = _bool_vector(terminated, "terminated", n)
         self.truncated = _bool_vector(truncated, "truncated", n)
@@ -60,6 +69,14 @@ class Transitions:
 
     def __len__(self):
         return len(self.actions)
+
+    @property
+    def discrete(self):
+        return self.actions.ndim == 1
+
+    @property
+    def action_dim(self):
+        return None if self.discrete else self.actions.shape[1]
 
     @property
     def state_dim(self):
@@ -72,7 +89,9 @@ class Transitions:
         return int((self.terminated | self.truncated).sum())
 
     def __repr__(self):
-        return (f"Transitions(n={len(self)}, state_dim={self.state_dim}, n_actions={self.n_actions}, "
+        acts = (f"n_actions={self.n_actions}" if self.discrete else
+                f"action_dim={self.action_dim}")
+        return (f"Transitions(n={len(self)}, state_dim={self.state_dim}, {acts}, "
                 f"n_episodes={self.n_episodes})")
 
     def subset(self, index):
@@ -84,7 +103,8 @@ class Transitions:
     def save(self, path):
         """Write the batch to ``path`` (``.npz``), atomically."""
         arrays = {f: getattr(self, f) for f in _FIELDS}
-        arrays["n_actions"] = np.int64(self.n_actions)
+        if self.discrete:
+            arrays["n_actions"] = np.int64(self.n_actions)
         if self.episodes is not None:
             arrays["episodes"] = self.episodes
         with atomic_path(path) as tmp:
@@ -138,6 +158,49 @@ def _vector(x, name, n):
     return arr
 
 
+def _actions(x, n, n_actions):
+    """(actions, n_actions): discrete actions as int64 ``(n,)`` with their space's size, or
+    continuous ones as float64 ``(n, action_dim)`` with ``None``."""
+    try:
+        arr = np.asarray(x)
+    except Exception as exc:  # ragged lists and the like
+        raise ValueError(f"actions must be an array of shape ({n},) (discrete) or ({n}, "
+                         f"action_dim) (continuous); got {type(x).__name__}") from exc
+    if arr.ndim == 2:
+        if n_actions is not None:
+            raise ValueError(f"n_actions is only for discrete actions (shape ({n},)); got "
+                             f"n_actions={n_actions!r} with continuous actions of shape "
+                             f"{arr.shape}")
+        if len(arr) != n:
+            raise ValueError(f"actions must have {n} rows like observations; got shape "
+                             f"{arr.shape}")
+        if arr.shape[1] == 0:
+            raise ValueError(f"continuous actions must have at least one coordinate; got shape "
+                             f"{arr.shape}")
+        if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+            raise ValueError(f"actions must be numeric; got dtype {arr.dtype}")
+        _check_real(arr, "actions")
+        arr = np.ascontiguousarray(arr, dtype=np.float64)
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            row = int(np.argwhere(bad)[0][0])
+            raise ValueError(f"actions must be finite; row {row} is {arr[row].tolist()}")
+        return arr, None
+    if arr.ndim != 1:
+        raise ValueError(f"actions must have shape ({n},) (discrete) or ({n}, action_dim) "
+                         f"(continuous); got shape {arr.shape}")
+    actions = _int_vector(arr, "actions", n)
+    if (actions < 0).any():
+        raise ValueError(f"actions must be >= 0; got {int(actions.min())}")
+    if n_actions is None:
+        n_actions = int(actions.max()) + 1
+    n_actions = check_scalar(n_actions, "n_actions", numbers.Integral, low=1)
+    if (actions >= n_actions).any():
+        raise ValueError(f"actions must be in [0, {n_actions - 1}] (n_actions={n_actions}); got "
+                         f"{int(actions.max())}")
+    return actions, n_actions
+
+
 def _float_vector(x, name, n):
     arr = _vector(x, name, n).astype(np.float64)
     bad = ~np.isfinite(arr)
@@ -179,8 +242,9 @@ def _bool_vector(x, name, n):
 def collect(env_id, n_episodes, seed, *, progress=False):
     """Run ``n_episodes`` of a uniform random policy in ``env_id`` and return the transitions.
 
-    Reproducible: the environment is reset with ``seed`` once and the action sampler is seeded
-    with ``seed``, so the same arguments give the same batch.
+    The action space is ``Discrete`` (integer actions) or a ``Box`` (continuous actions, one row
+    each). Reproducible: the environment is reset with ``seed`` once and the action sampler is
+    seeded with ``seed``, so the same arguments give the same batch.
     """
     import gymnasium as gym
     from tqdm.auto import tqdm
@@ -188,9 +252,12 @@ def collect(env_id, n_episodes, seed, *, progress=False):
     check_scalar(n_episodes, "n_episodes", numbers.Integral, low=1)
     check_scalar(seed, "seed", numbers.Integral, low=0)
     env = gym.make(env_id)
-    if not isinstance(env.action_space, gym.spaces.Discrete):
-        raise ValueError(f"env_id must have a Discrete action space; {env_id} has {env.action_space}")
-    env.action_space.seed(seed)
+    space = env.action_space
+    discrete = isinstance(space, gym.spaces.Discrete)
+    if not (discrete or isinstance(space, gym.spaces.Box)):
+        env.close()
+        raise ValueError(f"env_id must have a Discrete or Box action space; {env_id} has {space}")
+    space.seed(seed)
     cols = {f: [] for f in _FIELDS}
     episodes = []
     obs, _ = env.reset(seed=seed)
@@ -199,7 +266,7 @@ def collect(env_id, n_episodes, seed, *, progress=False):
             obs, _ = env.reset()
         done = False
         while not done:
-            a = int(env.action_space.sample())
+            a = int(space.sample()) if discrete else np.asarray(space.sample(), np.float64).ravel()
             nxt, r, term, trunc, _ = env.step(a)
             for f, v in zip(_FIELDS, (obs, a, r, nxt, term, trunc)):
                 cols[f].append(v)
@@ -210,4 +277,5 @@ def collect(env_id, n_episodes, seed, *, progress=False):
                        np.asarray(cols["actions"]), np.asarray(cols["rewards"], dtype=np.float64),
                        np.asarray(cols["next_observations"], dtype=np.float64),
                        np.asarray(cols["terminated"]), np.asarray(cols["truncated"]),
-                       n_actions=int(env.action_space.n), episodes=np.asarray(episodes))
+                       n_actions=int(space.n) if discrete else None,
+                       episodes=np.asarray(episodes))

@@ -72,6 +72,13 @@ class DkNN:
                              f"{type(distance).__name__}")
         if not isinstance(transitions, Transitions):
             raise ValueError(f"transitions must be a Transitions batch; got {type(transitions).__name__}")
+        if not transitions.discrete:
+            raise ValueError(
+                f"DkNN needs discrete actions (its Q-function has one entry per action); got "
+                f"continuous actions of shape {transitions.actions.shape}. Discretise them first: "
+                f"map each action to the nearest of a few fixed values and pass their indices, "
+                f"as the tsdl/Pendulum-v1 domain does with the torques linspace(-2, 2, 5) "
+                f"(tsdl_torch.envs.TORQUES)")
         self.distance = distance
         self.transitions = transitions
         self.k = check_scalar(k, "k", numbers.Integral, low=1)

@@ -56,7 +56,9 @@ class PairData:
             if len(transitions) != len(g.sample_nodes_):
                 raise ValueError("transitions must be the batch the graph was built from; got "
                                  f"{len(transitions)} transitions for {len(g.sample_nodes_)} samples")
-            self.actions = transitions.actions
+            # the k-nearest recall groups samples by action, as DkNN searches them; continuous
+            # actions form one group
+            self.actions = transitions.actions if transitions.discrete else None
             if holdout > 0 and transitions.episodes is not None:
                 eps = np.unique(transitions.episodes)
                 n_held = max(1, int(round(holdout * len(eps)))) if len(eps) > 1 else 0
@@ -204,8 +206,10 @@ class PairData:
     def knn_groups(self):
         """Target node sets per action (training samples only), as DkNN would search them."""
         g = self.gd.graph
-        if self.actions is None:
+        if not hasattr(self, "sample_keep"):  # no transitions: every node is a target
             return [self.train_nodes]
+        if self.actions is None:
+            return [np.unique(g.sample_nodes_[self.sample_keep])]
         groups = []
         for a in np.unique(self.actions):
             keep = (self.actions == a) & self.sample_keep
