@@ -401,8 +401,8 @@ def malformed_batches(draw, kind):
     elif kind == "1-D observations":
         field = draw(st.sampled_from(["observations", "next_observations"]))
         kw[field] = kw[field][:, 0]
-    elif kind == "2-D vector":
-        field = draw(st.sampled_from(FIELDS[1:3] + FIELDS[4:]))
+    elif kind == "2-D vector":  # not actions: (n, 1) actions are continuous ones
+        field = draw(st.sampled_from([f for f in FIELDS[1:3] + FIELDS[4:] if f != "actions"]))
         kw[field] = kw[field][:, None]
     elif kind == "flag not 0/1":
         field = draw(st.sampled_from(["terminated", "truncated"]))
