@@ -125,3 +125,14 @@ def test_sparsify_keeps_every_state_within_eta_and_aggregates_min_weights(rng):
     np.testing.assert_array_equal(sg.node_of(batch.observations), state_map[g.sample_nodes_])
     with pytest.raises(ValueError, match="eta must be > 0"):
         T.sparsify(g, 0.0)
+
+
+def test_the_zero_length_guard_is_proportional_weightings_only():
+    # state 0's only transition stays put (d_t = 0); state 0.5 is within epsilon of it
+    batch = make_batch([[0.0], [0.5]], [0, 0], [[0.0], [0.9]])
+    binary = T.TSDLGraph.build(batch, 0.6, weighting="binary")
+    prop = T.TSDLGraph.build(batch, 0.6, weighting="proportional")
+    zero, half = binary.node_of(np.array([[0.0], [0.5]]))
+    assert binary.adjacency_[zero, half] == 1.0  # Algorithm 1 with binary weights
+    assert prop.adjacency_[zero].nnz == 0  # the proportional weight would divide by 0
+    assert prop.adjacency_[half].nnz > 0 and binary.adjacency_[half].nnz > 0

@@ -78,18 +78,19 @@ def _bfs_hops(adjacency):
 
 
 def _algorithm1_edges(batch, epsilon, directed):
-    """Algorithm 1's edge set rebuilt by brute force: transition edges s -> s' (s != s'), and
-    epsilon-edges s -> s'' for every s that starts a moving transition and every other state
-    within epsilon. Returns (states, set of (u, v))."""
+    """Algorithm 1's edge set under binary weighting, rebuilt by brute force: transition edges
+    s -> s' (s != s'), and epsilon-edges s -> s'' for every s that starts a transition (one of
+    length 0 too: binary weighting has no d_t to divide by) and every other state within
+    epsilon. Returns (states, set of (u, v))."""
     states = np.unique(np.concatenate([batch.observations, batch.next_observations]), axis=0)
     key = {tuple(s): i for i, s in enumerate(states)}
     edges = set()
     starts = set()
     for s, t in zip(batch.observations, batch.next_observations):
         u, v = key[tuple(s)], key[tuple(t)]
+        starts.add(u)
         if u != v:
             edges.add((u, v))
-            starts.add(u)
     D2 = cdist(states, states)
     for u in starts:
         for v in np.flatnonzero(D2[u] <= epsilon):
@@ -146,9 +147,15 @@ _TINY_MOVE = T.Transitions([[0.0], [0.5]], [0, 0], [0.0, 0.0], [[1e-170], [0.9]]
                            [False] * 2)
 
 
+# a state whose only transition has length 0 keeps its epsilon-edges under binary weighting
+_STANDING = T.Transitions([[0.0], [0.5]], [0, 0], [0.0, 0.0], [[0.0], [0.9]], [False] * 2,
+                          [False] * 2)
+
+
 @FAST
 @given(batch=transition_batches(), epsilon=epsilons, directed=st.booleans())
 @example(batch=_TINY_MOVE, epsilon=0.6, directed=True)
+@example(batch=_STANDING, epsilon=0.6, directed=True)
 def test_binary_weighting_equals_breadth_first_search(batch, epsilon, directed):
     """Every edge weighs 1 under binary weighting: shortest paths are BFS hop counts, over the
     graph's own adjacency and over Algorithm 1's edge set rebuilt by brute force."""

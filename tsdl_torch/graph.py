@@ -83,9 +83,10 @@ class TSDLGraph:
         Notes
         -----
         Epsilon-edges leave only states that start a transition, as in Algorithm 1 (its loop is
-        over transitions); an epsilon-edge never replaces a transition edge, and a transition that
-        does not move the state (``s == s'``) gives no epsilon-edges, since its proportional
-        weights would divide by zero. Neighbourhoods come from a KD-tree.
+        over transitions); an epsilon-edge never replaces a transition edge. Under proportional
+        weighting a transition that does not move the state (``s == s'``) gives no epsilon-edges,
+        since its weights would divide by zero (``d_t = 0``); binary weighting needs no ``d_t``
+        and gives them. Neighbourhoods come from a KD-tree.
         """
         if not isinstance(transitions, Transitions):
             raise ValueError(f"transitions must be a Transitions batch; got {type(transitions).__name__}")
@@ -108,18 +109,22 @@ class TSDLGraph:
         # Transition edges, weight 1 (self-loops carry no information for shortest paths).
         moving = src != dst
         t_u, t_v = src[moving], dst[moving]
-        # Proportional weights divide by the longest transition leaving each state.
-        longest = np.zeros(n_nodes)
-        np.maximum.at(longest, t_u, _norms(z[t_u] - z[t_v]))
-
         pairs = cKDTree(z).query_pairs(epsilon, output_type="ndarray")
         e_u = np.concatenate([pairs[:, 0], pairs[:, 1]])
         e_v = np.concatenate([pairs[:, 1], pairs[:, 0]])
-        keep = longest[e_u] > 0  # only states that start a (moving) transition
-        e_u, e_v = e_u[keep], e_v[keep]
         if weighting == "proportional":
+            # Proportional weights divide by the longest transition leaving each state, so a
+            # state whose transitions all have length 0 (d_t = 0) gets no epsilon-edges.
+            longest = np.zeros(n_nodes)
+            np.maximum.at(longest, t_u, _norms(z[t_u] - z[t_v]))
+            keep = longest[e_u] > 0
+            e_u, e_v = e_u[keep], e_v[keep]
             e_w = _norms(z[e_u] - z[e_v]) / longest[e_u]
-        else:
+        else:  # every state that starts a transition, even one of length 0
+            starts = np.zeros(n_nodes, bool)
+            starts[src] = True
+            keep = starts[e_u]
+            e_u, e_v = e_u[keep], e_v[keep]
             e_w = np.ones(len(e_u))
 
         # Transition edges first so that, among duplicates, they win over epsilon-edges.
