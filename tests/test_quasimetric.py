@@ -106,6 +106,54 @@ def test_cpu_training_kernel_gives_torchs_values_and_gradients(dtype):
     assert torch.all(grads[0][0][:5] == 0)
 
 
+@pytest.mark.parametrize("backend", ["auto", "torch"])
+def test_iqe_gradient_at_ties_matches_one_sided_differences(backend):
+    """Integer-valued latents tie often (starts with starts, empty intervals with real ones);
+    wherever the left and right finite differences of a component length agree, the gradient
+    of both paths (the numba kernel and torch's sort) must be that derivative."""
+    from tsdl_torch.quasimetric.heads import iqe_components as numba_path
+
+    def iqe_components(a, b, m, backend):  # the numba kernel, or torch's sort (the GPU path)
+        if backend == "auto":
+            return numba_path(a, b, m)
+        shape = (*a.shape[:-1], a.shape[-1] // m, m)
+        return interval_union_length(a.reshape(shape), b.reshape(shape))
+    # the reproducer: x = [0, 0], y = [-1, 1]; [0, 0] is empty and must not start the union
+    x = torch.tensor([[0.0, 0.0]], dtype=torch.float64, requires_grad=True)
+    y = torch.tensor([[-1.0, 1.0]], dtype=torch.float64, requires_grad=True)
+    iqe_components(x, y, 2, backend).sum().backward()
+    assert x.grad.tolist() == [[0.0, -1.0]] and y.grad.tolist() == [[0.0, 1.0]]
+
+    g = torch.Generator().manual_seed(0)
+    m, n = 4, 400
+    X = torch.randint(-2, 3, (n, 2 * m), generator=g).double()
+    Y = torch.randint(-2, 3, (n, 2 * m), generator=g).double()
+
+    def lengths(a, b):
+        return iqe_components(a, b, m, backend).sum(-1)  # coordinate j feeds one component
+
+    a, b = X.clone().requires_grad_(), Y.clone().requires_grad_()
+    lengths(a, b).sum().backward()
+    h = 1e-3  # the lengths are piecewise linear with breakpoints at integers
+    checked = 0
+    for which, grad in ((0, a.grad), (1, b.grad)):
+        for j in range(2 * m):
+            step = torch.zeros_like(X)
+            step[:, j] = h
+            args = [X, Y]
+            up = list(args)
+            up[which] = args[which] + step
+            down = list(args)
+            down[which] = args[which] - step
+            base = lengths(X, Y)
+            right = (lengths(*up) - base) / h
+            left = (base - lengths(*down)) / h
+            agree = (right - left).abs() < 1e-9
+            torch.testing.assert_close(grad[agree, j], right[agree], rtol=0, atol=1e-9)
+            checked += int(agree.sum())
+    assert checked > 0.6 * 2 * n * 2 * m  # most coordinates are checked, ties included
+
+
 def one_way_chain(n=30):
     """States 0..n-1 on a line; the only moves go right (a one-way chain), with two actions."""
     obs = np.arange(n - 1, dtype=float)[:, None]

@@ -102,6 +102,8 @@ def _iqe_components_grad(X, Y, m, comps, sx, sy):
     The union of the intervals of a component is a set of disjoint merged groups; a group's length
     is its largest end (some y_j) minus its first start (some x_i), so d length / d y_j = +1 and
     d length / d x_i = -1 for those two coordinates of every group of positive length, 0 elsewhere.
+    An empty interval (``y_j <= x_j``) covers nothing and is skipped: were it to open a group at a
+    start it shares with a real interval, it would take that interval's -1.
     """
     n_pairs, dim = X.shape
     n_comp = dim // m
@@ -125,8 +127,8 @@ def _iqe_components_grad(X, Y, m, comps, sx, sy):
                 j = base + order[r]
                 s = X[p, j]
                 e = Y[p, j]
-                if e < s:
-                    e = s
+                if e <= s:
+                    continue
                 if g_start < 0 or s > hi:  # a gap: close the open group, start a new one
                     if g_start >= 0 and hi > lo:
                         length += hi - lo

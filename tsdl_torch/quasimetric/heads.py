@@ -48,18 +48,32 @@ class Head(nn.Module):
 def interval_union_length(x, y):
     """Total length of the union of the intervals ``[x_j, max(x_j, y_j)]`` over the last axis.
 
-    The intervals are visited in order of their starts ``x_j``; the part of interval j not covered
-    by earlier ones is ``[max(x_j, M), e_j]`` with M the largest earlier end, since all earlier
-    intervals start no later than ``x_j``.
+    Visited in order of their starts, the intervals form disjoint groups (a group ends where the
+    next start lies beyond every end so far); the union's length is the sum over groups of the
+    group's largest end minus its first start. The gradient is that of this sum: -1 on each
+    group's first start, +1 on its largest end (the first one, in start order, among equal
+    ends), as the CPU kernel computes it. An empty interval (``y_j <= x_j``) covers nothing and
+    is moved past every end, so it takes part in no group and no tie.
 
     Shape:
         x, y: ``(..., m)`` (same shape) -> ``(...)``.
     """
-    xs, order = x.sort(dim=-1)
-    end = torch.maximum(xs, y.gather(-1, order))
-    prev_end = torch.cummax(end, dim=-1).values
-    prev_end = torch.cat([torch.full_like(prev_end[..., :1], float("-inf")), prev_end[..., :-1]], -1)
-    return torch.relu(end - torch.maximum(xs, prev_end)).sum(-1)
+    live = y > x
+    top = torch.where(live, y, x).amax(-1, keepdim=True).detach()
+    xs, order = torch.where(live, x, top).sort(dim=-1, stable=True)
+    end = torch.where(live, y, top).gather(-1, order)
+    with torch.no_grad():  # the group structure: which start opens and which end closes a group
+        run = torch.cummax(end, dim=-1).values
+        prev = torch.cat([torch.full_like(run[..., :1], float("-inf")), run[..., :-1]], -1)
+        opens = xs > prev
+        group = torch.cumsum(opens, -1) - 1
+        gmax = torch.full_like(end, float("-inf")).scatter_reduce(-1, group, end, "amax")
+        cand = end == gmax.gather(-1, group)
+        count = torch.cumsum(cand, -1)
+        before = count - cand.long()  # candidates before each position; smallest at a group's start
+        first = torch.full_like(count, count.shape[-1]).scatter_reduce(-1, group, before, "amin")
+        closes = cand & (count - first.gather(-1, group) == 1)
+    return (end * closes).sum(-1) - (xs * opens).sum(-1)
 
 
 class _IQEComponentsCPU(torch.autograd.Function):
