@@ -192,6 +192,21 @@ def test_swapped_neighbour_tables_are_solved_on_the_same_operator(rng):
     np.testing.assert_allclose(a.bellman(a.q_), a.q_, atol=1e-8)
 
 
+def test_act_returns_an_int_for_one_state_and_an_array_for_a_batch(rng):
+    m, batch = fitted(rng, k=3, gamma=0.9)
+    X = batch.observations[:7] + 0.01  # novel states
+    acts = m.act(X)
+    assert isinstance(acts, np.ndarray) and acts.shape == (7,) and acts.dtype.kind == "i"
+    q = m.q_values(X)
+    np.testing.assert_array_equal(acts, np.nanargmax(q, axis=1))
+    singles = [m.act(x) for x in X]
+    assert all(type(a) is int for a in singles) and singles == acts.tolist()
+    assert m(X[0]) == singles[0]
+    # where no action is defined: action 0, for one state as in a batch
+    m.q_values = lambda obs: np.full(np.shape(obs)[:-1] + (m.n_actions,), np.nan)
+    assert m.act(X[0]) == 0 and m.act(X).tolist() == [0] * 7
+
+
 def test_dknn_refuses_continuous_actions_and_points_to_discretising():
     rng = np.random.default_rng(0)
     obs = rng.normal(size=(6, 2))

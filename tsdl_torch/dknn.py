@@ -228,11 +228,18 @@ class DkNN:
         return out[0] if single else out
 
     def act(self, obs):
-        """Greedy action; ties go to the lowest index, and action 0 when no action is defined."""
+        """Greedy action; ties go to the lowest index, and action 0 where no action is defined.
+
+        Shape:
+            obs ``(d,)`` -> an ``int``; ``(n, d)`` -> an int array ``(n,)``.
+        """
         q = self.q_values(obs)
-        if np.isnan(q).all():
-            return 0
-        return int(np.nanargmax(q))
+        single = q.ndim == 1
+        q = np.atleast_2d(q)
+        defined = ~np.isnan(q)
+        a = np.where(defined, q, -np.inf).argmax(axis=1)  # the first of equal maxima
+        a[~defined.any(axis=1)] = 0
+        return int(a[0]) if single else a
 
     __call__ = act
 

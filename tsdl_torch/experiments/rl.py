@@ -240,11 +240,12 @@ def run_rl(cell, log, *, algo):
     train_s = time.perf_counter() - t0
     log.scalar("train/env_steps", model.num_timesteps)
 
-    def act(obs):
+    def act(obs):  # one observation -> an int, a batch of them -> an int array
         if normalize:
             obs = venv.normalize_obs(obs)
-        a = int(model.predict(obs, deterministic=True)[0])
-        return a if perm is None else int(perm[a])
+        a = np.asarray(model.predict(obs, deterministic=True)[0])
+        a = a if perm is None else perm[a]
+        return int(a) if a.ndim == 0 else a.astype(np.int64)
 
     res = run_test_episodes(act, cell, log)
     venv.close()
