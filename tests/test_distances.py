@@ -4,6 +4,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import dijkstra
 
 import tsdl_torch as T
+from tsdl_torch.distances import EpisodeBound
 from tsdl_torch._search import bounded_knn
 from conftest import bfs_counts, grid_batch, make_batch
 from test_graph import random_walks
@@ -175,7 +176,7 @@ def walks_with_episodes(rng, n_walks=6, steps=15, d=2):
 def test_episode_bound_caps_pairs_along_an_episode_and_nothing_else(rng):
     tr = walks_with_episodes(rng)
     base = T.L2Distance()
-    eb = T.EpisodeBound(base, tr)
+    eb = EpisodeBound(base, tr)
     obs = tr.observations
     # rows 0..14 are episode 0 in order; row 15 starts episode 1
     novel = obs[:1] + 1e-9
@@ -196,7 +197,7 @@ def test_episode_bound_caps_pairs_along_an_episode_and_nothing_else(rng):
 
 def test_episode_bound_index_matches_its_pairwise(rng):
     tr = walks_with_episodes(rng)
-    eb = T.EpisodeBound(T.L2Distance(), tr)  # L2's KD-tree search is exact, so the merge is
+    eb = EpisodeBound(T.L2Distance(), tr)  # L2's KD-tree search is exact, so the merge is
     targets = tr.observations[tr.actions == 0]
     queries = np.concatenate([tr.observations, tr.next_observations[-5:],
                               rng.uniform(-1, 1, (20, 2))])
@@ -216,14 +217,14 @@ def test_exact_graph_distances_already_obey_the_episode_bound(rng):
     tr = walks_with_episodes(rng)
     gd = T.GraphDistance(T.TSDLGraph.build(tr, 0.15))
     S = np.concatenate([tr.observations, tr.next_observations])
-    np.testing.assert_array_equal(T.EpisodeBound(gd, tr).pairwise(S, S), gd.pairwise(S, S))
+    np.testing.assert_array_equal(EpisodeBound(gd, tr).pairwise(S, S), gd.pairwise(S, S))
 
 
 def test_dknn_with_the_episode_bound_takes_in_the_successors(rng):
     tr = walks_with_episodes(rng)
     far = T.L2Distance(scale=np.full(2, 0.01))  # 100 x L2: a step along an episode costs less
     plain = T.DkNN(far, tr, k=3).fit()
-    bounded = T.DkNN(T.EpisodeBound(far, tr), tr, k=3).fit()
+    bounded = T.DkNN(EpisodeBound(far, tr), tr, k=3).fit()
     assert np.isfinite(bounded.q_).all()
     # capping can only bring each state's j-th nearest closer, and here it brings in successors
     assert np.all(bounded.neighbor_dist_ <= plain.neighbor_dist_)
@@ -235,19 +236,19 @@ def test_dknn_with_the_episode_bound_takes_in_the_successors(rng):
 def test_episode_bound_bad_inputs(rng):
     tr = walks_with_episodes(rng)
     with pytest.raises(ValueError, match="distance must be a tsdl_torch Distance"):
-        T.EpisodeBound(object(), tr)
+        EpisodeBound(object(), tr)
     with pytest.raises(ValueError, match="transitions must be a Transitions"):
-        T.EpisodeBound(T.L2Distance(), tr.observations)
+        EpisodeBound(T.L2Distance(), tr.observations)
     no_ep = T.Transitions(tr.observations, tr.actions, tr.rewards, tr.next_observations,
                           tr.terminated, tr.truncated, n_actions=2)
     with pytest.raises(ValueError, match="episodes=None"):
-        T.EpisodeBound(T.L2Distance(), no_ep)
+        EpisodeBound(T.L2Distance(), no_ep)
     with pytest.raises(ValueError, match="time order; episode 0"):
-        T.EpisodeBound(T.L2Distance(), tr.subset(np.r_[1, 0, 2:len(tr)]))
+        EpisodeBound(T.L2Distance(), tr.subset(np.r_[1, 0, 2:len(tr)]))
     with pytest.raises(ValueError, match="dimension 3 like the distance; got 2"):
-        T.EpisodeBound(T.QuasimetricDistance(3), tr)
+        EpisodeBound(T.QuasimetricDistance(3), tr)
     # interleaved episodes are fine: each episode's rows in order
     inter = tr.subset(np.argsort(np.tile(np.arange(15), 6), kind="stable"))
     S = tr.observations
-    np.testing.assert_array_equal(T.EpisodeBound(T.L2Distance(), inter).pairwise(S, S),
-                                  T.EpisodeBound(T.L2Distance(), tr).pairwise(S, S))
+    np.testing.assert_array_equal(EpisodeBound(T.L2Distance(), inter).pairwise(S, S),
+                                  EpisodeBound(T.L2Distance(), tr).pairwise(S, S))

@@ -23,8 +23,10 @@ import yaml
 import tsdl_torch as T
 from tsdl_torch import _io
 from tsdl_torch.checkpoint import FORMAT_VERSION, load_checkpoint, save_checkpoint
-from tsdl_torch.config import (DkNNConfig, QuasimetricJobConfig, TrainConfig, _base_type,
-                               config_dict, config_fields, load_config, make_config, parse_args)
+from tsdl_torch.config import (_base_type, config_dict, config_fields, load_config, make_config,
+                               parse_args)
+from tsdl_torch.jobs import DkNNConfig, QuasimetricJobConfig
+from tsdl_torch.quasimetric import TrainConfig
 from tsdl_torch.experiments.config import ExperimentConfig, Table61Config, check
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -235,6 +237,7 @@ while True:
 """
 
 
+@pytest.mark.slow  # worker processes or training runs in subprocesses
 def test_sigkill_while_writing_leaves_old_or_new_never_torn(tmp_path):
     scope = {}
     exec(_VERSIONED_BATCH, scope)
@@ -329,17 +332,23 @@ def _bad_checkpoints(d):
     return out
 
 
-def test_bad_checkpoint_files_raise_naming_the_file_and_the_problem(tmp_path):
+@pytest.mark.parametrize("loader", ["tsdl_torch.load", "QuasimetricDistance.load"])
+def test_bad_checkpoint_files_raise_naming_the_file_and_the_problem(tmp_path, loader):
+    load = T.load if loader == "tsdl_torch.load" else T.QuasimetricDistance.load
+    cases = _bad_checkpoints(tmp_path)
+    if loader == "tsdl_torch.load":  # any kind of object; a training state is none
+        cases["other_kind.pt"] = ("holds a 'QuasimetricTraining', which tsdl_torch.load does "
+                                  "not return: it is the resumable state of a training run")
     messages = {}
-    for name, frag in _bad_checkpoints(tmp_path).items():
+    for name, frag in cases.items():
         with pytest.raises(ValueError) as exc:
-            T.load(tmp_path / name)
+            load(tmp_path / name)
         msg = str(exc.value)
         messages[name] = msg
         assert str(tmp_path / name) in msg, msg
         assert frag in msg, msg
     assert not (tmp_path / "PWNED").exists()  # no pickled code ran
-    T.load(tmp_path / "good.pt")
+    assert isinstance(load(tmp_path / "good.pt"), T.QuasimetricDistance)
     print("\n" + "\n".join(f"{k}: {v}" for k, v in messages.items()))
 
 
@@ -391,6 +400,7 @@ def _scalars(run, tag):
     return [(e.step, e.value) for e in acc.Scalars(tag)] if tag in acc.Tags()["scalars"] else []
 
 
+@pytest.mark.slow  # worker processes or training runs in subprocesses
 @pytest.mark.parametrize("options", [[], ["reverse_pairs=true"]], ids=["default", "reverse"])
 def test_sigkill_and_resume_ends_like_an_uninterrupted_run(tmp_path, options):
     root = tmp_path / "runs"
@@ -452,6 +462,7 @@ def test_sigkill_and_resume_ends_like_an_uninterrupted_run(tmp_path, options):
 
 
 # -- determinism ----------------------------------------------------------------------------------
+@pytest.mark.slow  # worker processes or training runs in subprocesses
 def test_same_config_and_seed_give_the_same_run(tmp_path):
     """CPU. (On a GPU only the neural parts differ: cuBLAS and atomics reorder float sums.)"""
     runs = []

@@ -3,17 +3,40 @@
 Directed transition-count distances from a batch of trajectories (exact, through a graph; or
 amortised, through a neural quasimetric), and the discounted k-nearest-neighbour (DkNN) policy
 that uses them.
+
+* data: :class:`Transitions`, :func:`collect`
+* the graph: :class:`TSDLGraph` (Algorithm 1), :func:`sparsify` (Algorithm 2)
+* distances, one interface: :class:`Distance`, :class:`GraphDistance`, :class:`L2Distance`,
+  :class:`QuasimetricDistance` (``tsdl_torch.quasimetric``)
+* the policy: :class:`DkNN`, :func:`evaluate`
+* files: every fitted object has ``save(path)``; :func:`load` returns what a file holds
 """
+import warnings as _warnings
+
 from . import envs  # registers the tsdl/ domains with gymnasium
+from ._threads import set_threads
+from ._version import __version__
+from .checkpoint import load
 from .data import Transitions, collect
-from .distances import Distance, EpisodeBound, GraphDistance, L2Distance, NeighborIndex
+from .distances import Distance, GraphDistance, L2Distance, NeighborIndex
 from .dknn import DkNN
 from .evaluation import evaluate
 from .graph import TSDLGraph, sparsify
-from .quasimetric import QuasimetricDistance, load
-
-__version__ = "0.1.0"
+from .quasimetric import QuasimetricDistance
 
 __all__ = ["Transitions", "collect", "TSDLGraph", "sparsify", "Distance", "NeighborIndex",
-           "GraphDistance", "L2Distance", "EpisodeBound", "QuasimetricDistance", "load", "DkNN",
-           "evaluate", "envs", "__version__"]
+           "GraphDistance", "L2Distance", "QuasimetricDistance", "load", "DkNN", "evaluate",
+           "set_threads", "envs", "__version__"]
+
+# old name -> (module, name): kept for one release, with a DeprecationWarning
+_MOVED = {"EpisodeBound": ("tsdl_torch.distances", "EpisodeBound")}
+
+
+def __getattr__(name):
+    if name in _MOVED:
+        import importlib
+        module, attr = _MOVED[name]
+        _warnings.warn(f"tsdl_torch.{name} is deprecated (experimental, off the top level): "
+                       f"use {module}.{attr}", DeprecationWarning, stacklevel=2)
+        return getattr(importlib.import_module(module), attr)
+    raise AttributeError(f"module 'tsdl_torch' has no attribute {name!r}")

@@ -1,5 +1,6 @@
-"""The one distance interface, its exact implementations (L2 and the TSDL graph), and
-``EpisodeBound``, which caps any distance by the steps along the batch's own episodes.
+"""The one distance interface, its exact implementations (L2 and the TSDL graph), and the
+experimental ``EpisodeBound``, which caps any distance by the steps along the batch's own
+episodes.
 
 Every distance answers two questions, so that DkNN, the benchmarks and the experiments never ask
 which kind they hold:
@@ -21,6 +22,7 @@ from scipy.spatial.distance import cdist
 
 from ._checks import check_scalar, check_states
 from ._search import bounded_knn, merge_landmarks
+from .checkpoint import arrays, load_object, register, save_object, tensors
 from .graph import TSDLGraph, _row_keys
 
 
@@ -71,7 +73,20 @@ def _check_k(k):
     return check_scalar(k, "k", numbers.Integral, low=1)
 
 
-class L2Distance(Distance):
+class _Saveable:
+    """``save`` / ``load`` through the checkpoint format, for the distances that register."""
+
+    def save(self, path):
+        """Write the distance to one checkpoint file (``tsdl_torch.load`` reads it back)."""
+        save_object(self, path)
+
+    @classmethod
+    def load(cls, path, device=None):
+        return load_object(cls, path, device)
+
+
+@register("L2Distance")
+class L2Distance(_Saveable, Distance):
     """Ambient L2 distance, optionally on scaled features (``x / scale``); symmetric."""
 
     def __init__(self, scale=None):
@@ -102,6 +117,13 @@ class L2Distance(Distance):
     def __repr__(self):
         return "L2Distance()" if self.scale is None else f"L2Distance(scale={self.scale.tolist()})"
 
+    def _payload(self):
+        return tensors(dict(scale=self.scale))
+
+    @classmethod
+    def _from_payload(cls, data, device=None):
+        return cls(scale=arrays(data)["scale"])
+
 
 class _L2Index(NeighborIndex):
     def __init__(self, dist, z):
@@ -119,7 +141,8 @@ class _L2Index(NeighborIndex):
         return d, i.astype(np.int64)
 
 
-class GraphDistance(Distance):
+@register("GraphDistance")
+class GraphDistance(_Saveable, Distance):
     """Exact TSDL distance: directed shortest paths in a :class:`TSDLGraph`.
 
     Observed states (those the graph was built from, or mapped to a representative by
@@ -159,6 +182,13 @@ class GraphDistance(Distance):
 
     def __repr__(self):
         return f"GraphDistance({self.graph!r}, k_landmark={self.k_landmark})"
+
+    def _payload(self):
+        return dict(graph=self.graph._payload(), k_landmark=self.k_landmark)
+
+    @classmethod
+    def _from_payload(cls, data, device=None):
+        return cls(TSDLGraph._from_payload(data["graph"]), k_landmark=data["k_landmark"])
 
     def landmarks(self, X, exclude=None):
         """Landmark nodes of each row of X and their offsets ``d2 / d_max``.
@@ -313,9 +343,9 @@ class EpisodeBound(Distance):
     on ``L2Distance`` a step count is in the wrong unit. The result is not a quasimetric (a path
     that mixes the two may break the triangle inequality); DkNN does not need one.
 
-    Measured on Acrobot (``docs/quasimetric.md``): it raises a 4-minute IQE model's recall of the
-    true 5 nearest samples from 0.29 to 0.47, but DkNN with it scored lower on three 4-minute
-    fits (and higher on one poor 10-minute fit), so nothing applies it by default.
+    Experimental: it raises a learned distance's recall of the true nearest samples, but not
+    DkNN's returns, so nothing applies it by default (docs/design.md, "EpisodeBound is off by
+    default").
 
     A state counts as a batch state when it equals (exactly) an observation or next observation
     of ``transitions``; a state that occurs more than once keeps one occurrence (the bound from

@@ -8,6 +8,8 @@ import warnings
 import numpy as np
 
 from ._checks import check_choice, check_scalar, check_states
+from .checkpoint import (arrays, load_object, object_from_payload, object_payload, register,
+                         save_object, tensors)
 from .data import Transitions
 from .distances import Distance
 
@@ -15,6 +17,7 @@ from .distances import Distance
 AGGREGATIONS = ("mean", "normalized")
 
 
+@register("DkNN")
 class DkNN:
     """The DkNN action-value function over a batch of transitions, for any distance.
 
@@ -94,7 +97,8 @@ class DkNN:
                 f"max_iter={self.max_iter}, aggregation={self.aggregation!r})")
 
     # -- building the neighbour tables ------------------------------------------------------
-    def _build_tables(self):
+    def _index_states(self):
+        """The states Q is tabulated on, and the row of each sample's state and next state."""
         tr = self.transitions
         n = len(tr)
         # Terminal next states are never bootstrapped from, so Q is not tabulated on them.
@@ -105,20 +109,29 @@ class DkNN:
         self._obs_row = inv[:n]
         self._next_row = np.zeros(n, np.int64)  # terminated rows are masked in _targets
         self._next_row[live] = inv[n:]
+
+    def _make_indexes(self):
+        """One k-nearest index per action, over the samples taken with it (None: no sample)."""
+        tr = self.transitions
+        self.indexes_ = []
+        for a in range(self.n_actions):
+            samples = np.flatnonzero(tr.actions == a)
+            self.indexes_.append(None if len(samples) == 0 else
+                                 (self.distance.index(tr.observations[samples]), samples))
+
+    def _build_tables(self):
+        self._index_states()
+        self._make_indexes()
         U, A, k = len(self.states_), self.n_actions, self.k
         neighbors = np.full((U, A, k), -1, np.int64)
         dist = np.full((U, A, k), np.inf)
-        self.indexes_ = []
-        for a in range(A):
-            samples = np.flatnonzero(tr.actions == a)
-            if len(samples) == 0:
-                self.indexes_.append(None)
+        for a, entry in enumerate(self.indexes_):
+            if entry is None:
                 continue
-            index = self.distance.index(tr.observations[samples])
+            index, samples = entry
             d, i = index.query(self.states_, k)
             neighbors[:, a] = np.where(i >= 0, samples[np.maximum(i, 0)], -1)
             dist[:, a] = np.where(i >= 0, d, np.inf)
-            self.indexes_.append((index, samples))
         self._set_tables(neighbors, dist)
 
         partial = int(((self._counts > 0) & (self._counts < k)).sum())
@@ -134,7 +147,7 @@ class DkNN:
 
     def _set_tables(self, neighbors, dist):
         """Use these neighbour tables ``(U, n_actions, k)`` (sample ids, -1 missing; distances)
-        in the operator. ``bench/quasimetric_dknn_diag.py`` swaps tables in through it."""
+        in the operator."""
         self.neighbors_, self.neighbor_dist_ = neighbors, dist
         self._weights = self._discount(dist)
         self._counts = (neighbors >= 0).sum(axis=2)
@@ -242,6 +255,54 @@ class DkNN:
         return int(a[0]) if single else a
 
     __call__ = act
+
+    # -- files ------------------------------------------------------------------------------------
+    def save(self, path):
+        """Write the fitted DkNN to one checkpoint file: its parameters, Q and the neighbour
+        tables, the distance it used (a graph or a network, embedded) and the transitions, so
+        that ``tsdl_torch.load(path)`` acts with nothing else at hand."""
+        if not hasattr(self, "targets_"):
+            raise RuntimeError("DkNN is not fitted; call fit() before save()")
+        save_object(self, path)
+
+    @classmethod
+    def load(cls, path, device=None):
+        return load_object(cls, path, device)
+
+    def _payload(self):
+        tr = self.transitions
+        batch = dict(observations=tr.observations, actions=tr.actions, rewards=tr.rewards,
+                     next_observations=tr.next_observations, terminated=tr.terminated,
+                     truncated=tr.truncated, n_actions=tr.n_actions, episodes=tr.episodes)
+        fitted = dict(q=self.q_, neighbors=self.neighbors_, neighbor_dist=self.neighbor_dist_,
+                      residuals=np.asarray(self.residuals_), n_iter=self.n_iter_,
+                      converged=self.converged_, timings=dict(self.timings_),
+                      table_stats=dict(self.table_stats_))
+        return dict(params=dict(k=self.k, gamma=self.gamma, tol=self.tol,
+                                max_iter=self.max_iter, q_init=self.q_init,
+                                aggregation=self.aggregation),
+                    distance=object_payload(self.distance, "the DkNN's distance"),
+                    transitions=tensors(batch), fitted=tensors(fitted))
+
+    @classmethod
+    def _from_payload(cls, data, device=None):
+        b = arrays(data["transitions"])
+        n_actions, episodes = b.pop("n_actions"), b.pop("episodes")
+        tr = Transitions(**b, n_actions=n_actions, episodes=episodes)
+        model = cls(object_from_payload(data["distance"], device), tr, **data["params"])
+        f = arrays(data["fitted"])
+        model._index_states()
+        if f["q"].shape != (len(model.states_), model.n_actions):
+            raise ValueError(f"the Q table has shape {f['q'].shape}, not (states, actions) = "
+                             f"{(len(model.states_), model.n_actions)}")
+        model._make_indexes()
+        model._set_tables(f["neighbors"], f["neighbor_dist"])
+        model.q_ = f["q"]
+        model.targets_ = model._targets(model.q_)
+        model.residuals_ = f["residuals"].tolist()
+        model.n_iter_, model.converged_ = f["n_iter"], f["converged"]
+        model.timings_, model.table_stats_ = f["timings"], f["table_stats"]
+        return model
 
 
 def _state_values(q):

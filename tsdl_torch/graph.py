@@ -9,11 +9,13 @@ from numba import njit
 from scipy.spatial import cKDTree
 
 from ._checks import check_choice, check_scalar, check_states
+from .checkpoint import arrays, load_object, register, save_object, tensors
 from .data import Transitions
 
 WEIGHTINGS = ("proportional", "binary")
 
 
+@register("TSDLGraph")
 class TSDLGraph:
     """Directed, weighted graph over the unique states of a batch of transitions.
 
@@ -140,6 +142,33 @@ class TSDLGraph:
         params = dict(epsilon=float(epsilon), weighting=weighting, directed=bool(directed),
                       standardize=bool(standardize))
         return cls(states, adjacency, scale, src, dst, states, np.arange(n_nodes), params)
+
+    def save(self, path):
+        """Write the graph to one checkpoint file (``tsdl_torch.load`` reads it back)."""
+        save_object(self, path)
+
+    @classmethod
+    def load(cls, path):
+        return load_object(cls, path)
+
+    def _payload(self):
+        a = self.adjacency_
+        # int32 node ids where they fit: half the file at a million nodes
+        ids = np.int32 if self.n_nodes < 2 ** 31 else np.int64
+        return tensors(dict(
+            states=self.states_, indptr=a.indptr.astype(np.int64), indices=a.indices.astype(ids),
+            weights=a.data, scale=self.scale_, sample_nodes=self.sample_nodes_,
+            next_nodes=self.next_nodes_, observed_states=self.observed_states_,
+            observed_nodes=self.observed_nodes_, params=dict(self.params)))
+
+    @classmethod
+    def _from_payload(cls, data, device=None):
+        d = arrays(data)
+        n = len(d["states"])
+        adjacency = sp.csr_matrix((d["weights"], d["indices"].astype(np.int64), d["indptr"]),
+                                  shape=(n, n))
+        return cls(d["states"], adjacency, d["scale"], d["sample_nodes"], d["next_nodes"],
+                   d["observed_states"], d["observed_nodes"], d["params"])
 
     def node_of(self, X):
         """Node index of each row of ``X`` that is an observed state, ``-1`` for novel rows."""
