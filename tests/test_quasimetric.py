@@ -111,13 +111,7 @@ def test_iqe_gradient_at_ties_matches_one_sided_differences(backend):
     """Integer-valued latents tie often (starts with starts, empty intervals with real ones);
     wherever the left and right finite differences of a component length agree, the gradient
     of both paths (the numba kernel and torch's sort) must be that derivative."""
-    from tsdl_torch.quasimetric.heads import iqe_components as numba_path
-
-    def iqe_components(a, b, m, backend):  # the numba kernel, or torch's sort (the GPU path)
-        if backend == "auto":
-            return numba_path(a, b, m)
-        shape = (*a.shape[:-1], a.shape[-1] // m, m)
-        return interval_union_length(a.reshape(shape), b.reshape(shape))
+    from tsdl_torch.quasimetric.heads import iqe_components
     # the reproducer: x = [0, 0], y = [-1, 1]; [0, 0] is empty and must not start the union
     x = torch.tensor([[0.0, 0.0]], dtype=torch.float64, requires_grad=True)
     y = torch.tensor([[-1.0, 1.0]], dtype=torch.float64, requires_grad=True)
@@ -301,16 +295,22 @@ def test_training_script_end_to_end(tmp_path):
 
 
 def test_resume_refuses_a_changed_training_config(tmp_path):
+    from tsdl_torch.jobs import fit_in_run
+    from tsdl_torch.quasimetric.trainer import train_config
     batch = one_way_chain()
     gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
     kw = dict(steps=4, warmup=1, local_pairs=8, candidate_pairs=8, global_sources=2,
               global_dests=8, source_pool=4, eval_every=4, eval_sources=4, eval_dests=8,
-              holdout=0.0, progress=False, run_dir=tmp_path)
-    QuasimetricDistance(1, latent_dim=16, hidden=16).fit(gd, batch, **kw)
+              holdout=0.0)
+
+    def fit(resume=False, **options):
+        model = QuasimetricDistance(1, latent_dim=16, hidden=16)
+        return fit_in_run(model, gd, batch, train_config(**{**kw, **options}), tmp_path,
+                          resume=resume, progress=False)
+    fit()
     assert (tmp_path / "checkpoint.pt").exists()
     with pytest.raises(ValueError, match=r"cannot resume .* differs in \['lr'\]"):
-        QuasimetricDistance(1, latent_dim=16, hidden=16).fit(gd, batch, resume=True, lr=0.5,
-                                                             **kw)
+        fit(resume=True, lr=0.5)
     # a checkpoint written before a training option existed resumes as if it had the default
     from tsdl_torch.checkpoint import load_checkpoint, save_checkpoint
     state = load_checkpoint(tmp_path / "checkpoint.pt", "QuasimetricTraining")
@@ -318,16 +318,15 @@ def test_resume_refuses_a_changed_training_config(tmp_path):
     payload = {k: v for k, v in state.items()
                if k not in ("format", "format_version", "package_version", "kind")}
     save_checkpoint(tmp_path / "checkpoint.pt", "QuasimetricTraining", payload)
-    QuasimetricDistance(1, latent_dim=16, hidden=16).fit(gd, batch, resume=True, **kw)
-    # how a step is computed (precision, threads) may change on resume, not what it computes
-    resumed = QuasimetricDistance(1, latent_dim=16, hidden=16)
-    resumed.fit(gd, batch, resume=True, precision="bf16", **kw)
-    assert resumed.fit_precision_ == "bf16"
+    fit(resume=True)
+    # how a step is computed (precision) may change on resume, not what it computes
+    assert fit(resume=True, precision="bf16").model.fit_precision_ == "bf16"
 
 
 def test_lr_schedule_spans_the_time_budget_when_it_comes_first():
-    from tsdl_torch.config import TrainConfig, make_config
-    from tsdl_torch.quasimetric.fit import lr_factor
+    from tsdl_torch.config import make_config
+    from tsdl_torch.quasimetric import TrainConfig
+    from tsdl_torch.quasimetric.trainer import lr_factor
     by_steps = make_config(TrainConfig, dict(steps=1200, warmup=200))
     timed = make_config(TrainConfig, dict(steps=1200, warmup=200, time_limit=100.0))
     assert lr_factor(0, timed, 0.0) == pytest.approx(1 / 200)  # warm-up is in steps
@@ -360,7 +359,7 @@ def test_reverse_pairs_are_distances_from_training_sources_to_the_pool():
 
 
 def test_precision_sets_the_encoders_arithmetic_in_training_steps(monkeypatch):
-    fit_module = importlib.import_module("tsdl_torch.quasimetric.fit")  # not the function
+    fit_module = importlib.import_module("tsdl_torch.quasimetric.trainer")
     batch = one_way_chain()
     gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
     seen = []
@@ -484,17 +483,17 @@ def test_table_pairs_never_draw_the_validation_pairs():
 def test_table_stage_fits_training_states_and_leaves_the_encoder(monkeypatch):
     import copy
 
-    fit_module = importlib.import_module("tsdl_torch.quasimetric.fit")
+    from tsdl_torch.quasimetric import Trainer
     torch.manual_seed(0)
     batch = one_way_chain()
     gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
     before = {}
-    real = fit_module._fit_table
+    real = Trainer.fit_table
 
-    def snapshot_then_fit(model, *args, **kwargs):  # the model as the encoder stage left it
-        before["model"] = copy.deepcopy(model)
-        return real(model, *args, **kwargs)
-    monkeypatch.setattr(fit_module, "_fit_table", snapshot_then_fit)
+    def snapshot_then_fit(trainer, *args, **kwargs):  # the model as the encoder stage left it
+        before["model"] = copy.deepcopy(trainer.model)
+        return real(trainer, *args, **kwargs)
+    monkeypatch.setattr(Trainer, "fit_table", snapshot_then_fit)
     m = QuasimetricDistance(1, latent_dim=32, hidden=64, n_layers=2)
     m.fit(gd, batch, steps=100, warmup=20, lr=3e-3, eval_every=100, loss="log", local_pairs=64,
           global_sources=8, global_dests=32, source_pool=16, holdout=0.0, eval_sources=5,
@@ -528,7 +527,8 @@ def test_table_stage_fits_training_states_and_leaves_the_encoder(monkeypatch):
 def test_shipped_quasimetric_configs_load():
     from pathlib import Path
 
-    from tsdl_torch.config import QuasimetricJobConfig, load_config
+    from tsdl_torch.config import load_config
+    from tsdl_torch.jobs import QuasimetricJobConfig
     root = Path(__file__).parents[1] / "configs"
     cfg = load_config(QuasimetricJobConfig, root / "quasimetric_acrobot_table.yaml")
     assert cfg.table and cfg.table_dim == 64
@@ -563,24 +563,22 @@ def test_table_fit_without_evaluation_holds_every_state_and_a_refit_drops_it():
 
 
 def test_table_stage_evaluations_reuse_the_frozen_encoder_metrics():
-    fit_module = importlib.import_module("tsdl_torch.quasimetric.fit")
+    from tsdl_torch.quasimetric import Trainer, TrainConfig, evaluate_model, hinge_level
     torch.manual_seed(0)
     batch = one_way_chain()
     gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
-    from tsdl_torch.config import TrainConfig
     m = QuasimetricDistance(1, latent_dim=32, hidden=64, n_layers=2)
     cfg = TrainConfig(steps=40, warmup=5, eval_every=40, local_pairs=64, global_sources=8,
-                        global_dests=32, source_pool=16, holdout=0.0, eval_sources=5,
-                        eval_dests=16, table=True, table_steps=40, table_dim=16, table_dests=16)
-    m.fit(gd, batch, cfg=cfg, progress=False)
-    data = m.pair_data_
-    d_hi = fit_module.hinge_level(data)
-    fresh = fit_module.evaluate_model(m, data, cfg, d_hi)
+                      global_dests=32, source_pool=16, holdout=0.0, eval_sources=5,
+                      eval_dests=16, table=True, table_steps=40, table_dim=16, table_dests=16)
+    data = Trainer(m, gd, batch, cfg).fit().data
+    d_hi = hinge_level(data)
+    fresh = evaluate_model(m, data, d_hi, cfg.loss)
     frozen = {}
-    first = fit_module.evaluate_model(m, data, cfg, d_hi, frozen)
+    first = evaluate_model(m, data, d_hi, cfg.loss, frozen=frozen)
     assert set(frozen) == {"Z", "knn"} and "pairs/knn_recall" in frozen["knn"]
     frozen["knn"] = {k: -1.0 for k in frozen["knn"]}  # a second call must read them back
-    again = fit_module.evaluate_model(m, data, cfg, d_hi, frozen)
+    again = evaluate_model(m, data, d_hi, cfg.loss, frozen=frozen)
     np.testing.assert_equal(first, fresh)  # (NaN equal to NaN)
     assert all(again[k] == -1.0 for k in frozen["knn"])
     np.testing.assert_equal({k: v for k, v in again.items() if k not in frozen["knn"]},
@@ -593,7 +591,7 @@ def test_job_config_defaults_are_the_models():
     from one built in Python."""
     import inspect
 
-    from tsdl_torch.config import QuasimetricJobConfig
+    from tsdl_torch.jobs import QuasimetricJobConfig
     cfg = QuasimetricJobConfig()
     params = inspect.signature(QuasimetricDistance).parameters
     shared = ("head", "latent_dim", "hidden", "n_layers", "component_size", "reduction", "pool")

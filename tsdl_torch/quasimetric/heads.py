@@ -48,12 +48,13 @@ class Head(nn.Module):
 def interval_union_length(x, y):
     """Total length of the union of the intervals ``[x_j, max(x_j, y_j)]`` over the last axis.
 
-    Visited in order of their starts, the intervals form disjoint groups (a group ends where the
-    next start lies beyond every end so far); the union's length is the sum over groups of the
-    group's largest end minus its first start. The gradient is that of this sum: -1 on each
-    group's first start, +1 on its largest end (the first one, in start order, among equal
-    ends), as the CPU kernel computes it. An empty interval (``y_j <= x_j``) covers nothing and
-    is moved past every end, so it takes part in no group and no tie.
+    Visited in order of their starts, an interval adds to the union only where its end is a new
+    record, beyond every end before it: then it adds ``end - max(start, previous record)``. So
+    the gradient is -1 on the start of every interval that opens a group (starts beyond every
+    earlier end) and +1 on the end of each group's last record, as the CPU kernel computes it;
+    the records are found under ``no_grad`` and the previous record's end is gathered by its
+    index, so that no tie splits a gradient. An empty interval (``y_j <= x_j``) covers nothing
+    and is moved past every end, where it is no record.
 
     Shape:
         x, y: ``(..., m)`` (same shape) -> ``(...)``.
@@ -62,23 +63,20 @@ def interval_union_length(x, y):
     top = torch.where(live, y, x).amax(-1, keepdim=True).detach()
     xs, order = torch.where(live, x, top).sort(dim=-1, stable=True)
     end = torch.where(live, y, top).gather(-1, order)
-    with torch.no_grad():  # the group structure: which start opens and which end closes a group
+    with torch.no_grad():
         run = torch.cummax(end, dim=-1).values
         prev = torch.cat([torch.full_like(run[..., :1], float("-inf")), run[..., :-1]], -1)
-        opens = xs > prev
-        group = torch.cumsum(opens, -1) - 1
-        gmax = torch.full_like(end, float("-inf")).scatter_reduce(-1, group, end, "amax")
-        cand = end == gmax.gather(-1, group)
-        count = torch.cumsum(cand, -1)
-        before = count - cand.long()  # candidates before each position; smallest at a group's start
-        first = torch.full_like(count, count.shape[-1]).scatter_reduce(-1, group, before, "amin")
-        closes = cand & (count - first.gather(-1, group) == 1)
-    return (end * closes).sum(-1) - (xs * opens).sum(-1)
+        opens = xs > prev  # a gap before: the interval starts a group
+        record = opens | (end > prev)
+        pos = torch.arange(end.shape[-1], device=end.device).expand(end.shape)
+        last = torch.cummax(torch.where(record, pos, -1), dim=-1).values
+        before = torch.cat([torch.zeros_like(last[..., :1]), last[..., :-1]], -1).clamp(min=0)
+    lo = torch.where(opens, xs, end.gather(-1, before))
+    return torch.where(record, end - lo, torch.zeros_like(end)).sum(-1)
 
 
 class _IQEComponentsCPU(torch.autograd.Function):
-    """IQE component lengths through the numba kernel, with its sparse +-1 gradient: on the CPU
-    about 3x faster than sorting every pair with torch (bench/quasimetric_step.py)."""
+    """IQE component lengths through the numba kernel, with its sparse +-1 gradient."""
 
     @staticmethod
     def forward(ctx, x, y, m):
@@ -98,10 +96,21 @@ class _IQEComponentsCPU(torch.autograd.Function):
                 None)
 
 
-def iqe_components(x, y, m):
-    """Component lengths of IQE: ``(..., dim)`` x2 -> ``(..., dim // m)``; the CPU kernel for
-    float CPU tensors, torch's sort elsewhere (the GPU)."""
-    if x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64) and y.dtype == x.dtype:
+#: How IQE computes its components: "auto" (the numba kernel for float CPU tensors, torch's
+#: sort elsewhere) or "torch" (torch's sort everywhere; the GPU path, also on the CPU).
+IQE_BACKENDS = ("auto", "torch")
+
+
+def iqe_components(x, y, m, backend="auto"):
+    """Component lengths of IQE: ``(..., dim)`` x2 -> ``(..., dim // m)``.
+
+    ``backend="auto"`` runs the numba kernel for float CPU tensors and torch's sort elsewhere
+    (the GPU); ``"torch"`` runs torch's sort everywhere. Both give the same values and
+    gradients.
+    """
+    check_choice(backend, "backend", IQE_BACKENDS)
+    if (backend == "auto" and x.device.type == "cpu" and x.dtype in (torch.float32, torch.float64)
+            and y.dtype == x.dtype):
         lead = x.shape[:-1]
         flat = (-1, x.shape[-1])
         c = _IQEComponentsCPU.apply(x.reshape(flat).contiguous(), y.reshape(flat).contiguous(), m)
@@ -118,14 +127,18 @@ class IQE(Head):
     are reduced by ``"sum"`` or ``"maxmean"`` (``a * max + (1 - a) * mean`` with a learned
     ``a`` in (0, 1)). Both reductions keep the quasimetric properties.
 
+    ``backend`` (see :func:`iqe_components`) chooses how the components are computed, not what
+    they are: "auto" (default) uses the compiled CPU kernels where it can.
+
     Shape:
         x, y: ``(..., dim)`` -> ``(...)``.
     """
 
     quasimetric = True
 
-    def __init__(self, dim, component_size=8, reduction="maxmean"):
+    def __init__(self, dim, component_size=8, reduction="maxmean", backend="auto"):
         super().__init__(dim)
+        self.backend = check_choice(backend, "backend", IQE_BACKENDS)
         self.component_size = check_scalar(component_size, "component_size", numbers.Integral,
                                            low=1, high=dim)
         if dim % component_size:
@@ -137,7 +150,7 @@ class IQE(Head):
             self.mix_logit = nn.Parameter(torch.zeros(()))
 
     def components(self, x, y):
-        return iqe_components(x, y, self.component_size)
+        return iqe_components(x, y, self.component_size, self.backend)
 
     def _distance(self, x, y):
         return self.reduce(self.components(x, y))
@@ -151,15 +164,19 @@ class IQE(Head):
 
     def extra_repr(self):
         return (f"{super().extra_repr()}, n_components={self.n_components}, "
-                f"component_size={self.component_size}, reduction={self.reduction!r}")
+                f"component_size={self.component_size}, reduction={self.reduction!r}, "
+                f"backend={self.backend!r}")
 
 
 class MRN(Head):
-    """Metric residual network with p = 1: a symmetric L1 part plus an asymmetric max part.
+    """A metric-residual head: an L1 distance on the first coordinates plus a max-ReLU part.
 
-    The first ``sym_dim`` coordinates give ``|x - y|_1``, the rest ``max_j relu(x_j - y_j)``; both
-    are quasimetrics and so is their sum. (MRN's p = 2 variant, a squared distance, breaks the
-    triangle inequality and is not offered.)
+    ``d(x, y) = |x_s - y_s|_1 + max_j relu(x_a,j - y_a,j)``, with ``x_s`` the first ``sym_dim``
+    coordinates (default half) and ``x_a`` the rest: a symmetric L1 part and an asymmetric part,
+    both quasimetrics, so their sum is one. This is not torchqmet's ``MRN`` (whose symmetric part
+    is an L2 norm of projected latents and whose ``p`` is another parameter); it is the MRN idea
+    of Liu et al. (2023) with an L1 symmetric part. A squared symmetric part (MRN's original
+    ``p = 2``) breaks the triangle inequality and is not offered.
 
     Shape:
         x, y: ``(..., dim)`` -> ``(...)``.

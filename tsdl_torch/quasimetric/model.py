@@ -1,4 +1,5 @@
-"""QuasimetricDistance: an encoder and a quasimetric head, behind the one distance interface."""
+"""QuasimetricDistance: an encoder and a quasimetric head, behind the one distance interface,
+with the routing of pairs between the encoder and an optional state table."""
 from __future__ import annotations
 
 import numbers
@@ -8,62 +9,19 @@ import torch
 from torch import nn
 
 from .._checks import check_choice, check_scalar
-from ..checkpoint import load_checkpoint, save_checkpoint
-from ..distances import Distance, NeighborIndex, _check_k
-from ..graph import RowLookup
-from . import _kernels
+from ..checkpoint import load_checkpoint, register, save_checkpoint
+from ..distances import Distance
 from .heads import HEADS, IQE
+from .latent import LatentSpace
+from .search import SEARCHES, LatentIndex
+from .table import StateTable
+from .trainer import Trainer
 
 KIND = "QuasimetricDistance"
 
 
-class _LatentSpace:
-    """Distances between latents, for a module with a ``head``, a ``log_scale`` and a
-    ``device``: the encoder's latent space and the state table's share them."""
-
-    def latent_distance(self, zx, zy):
-        """Distances between latents. Shape: ``(..., latent_dim)`` broadcastable -> ``(...)``."""
-        return self.log_scale.exp() * self.head(zx, zy)
-
-    def _iqe_fast(self):
-        return isinstance(self.head, IQE) and self.device.type == "cpu"
-
-    def _iqe_args(self):
-        h = self.head
-        mix = float(torch.sigmoid(h.mix_logit)) if h.reduction == "maxmean" else 1.0
-        return h.n_components, h.component_size, mix, h.reduction == "maxmean"
-
-    @torch.no_grad()
-    def latent_pairwise(self, ZX, ZY, chunk=2048):
-        """All distances between two sets of latents (numpy) -> ``(len(ZX), len(ZY))``."""
-        scale = float(self.log_scale.exp())
-        if self._iqe_fast():
-            xs, xo = _kernels.sort_components(ZX, self.head.component_size)
-            return scale * _kernels.iqe_matrix(xs, xo, ZY, *self._iqe_args())
-        zy = torch.as_tensor(ZY, dtype=torch.float32, device=self.device)
-        rows = max(1, chunk * 256 // max(1, len(ZY)))
-        out = []
-        for i in range(0, len(ZX), rows):
-            zx = torch.as_tensor(ZX[i:i + rows], dtype=torch.float32, device=self.device)
-            out.append(self.latent_distance(zx[:, None], zy[None]).double().cpu().numpy())
-        return np.concatenate(out) if out else np.empty((0, len(ZY)))
-
-    @torch.no_grad()
-    def latent_pairs(self, ZX, ZY, q, t, chunk=65536):
-        """Distances of the listed pairs ``(ZX[q[p]], ZY[t[p]])`` -> ``(len(q),)``."""
-        if self._iqe_fast():
-            xs, xo = _kernels.sort_components(ZX, self.head.component_size)
-            return float(self.log_scale.exp()) * _kernels.iqe_pairs(
-                xs, xo, ZY, q.astype(np.int64), t.astype(np.int64), *self._iqe_args())
-        out = []
-        for i in range(0, len(q), chunk):
-            zx = torch.as_tensor(ZX[q[i:i + chunk]], dtype=torch.float32, device=self.device)
-            zy = torch.as_tensor(ZY[t[i:i + chunk]], dtype=torch.float32, device=self.device)
-            out.append(self.latent_distance(zx, zy).double().cpu().numpy())
-        return np.concatenate(out) if out else np.empty(0)
-
-
-class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
+@register(KIND)
+class QuasimetricDistance(nn.Module, Distance, LatentSpace):
     """A neural (quasi)metric ``d(x, y) = scale * head(encoder(x), encoder(y))`` on states.
 
     The encoder is an MLP on standardised states; the head is one of ``"iqe"`` (default),
@@ -81,8 +39,8 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
     for inference and, with its gradient, for training.
 
     An optional :class:`StateTable` (``fit(..., table=True)`` or :meth:`set_table`) measures
-    pairs of two states it holds, more finely than the encoder can; every other pair, and every
-    k-nearest search, stays the encoder's.
+    pairs of two states it holds; every other pair, and every k-nearest search, stays the
+    encoder's.
 
     Parameters
     ----------
@@ -98,9 +56,7 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
     reduction : {"maxmean", "sum"}
         IQE component reduction.
     pool : int
-        Candidate pool size per query for k-nearest queries. 512 keeps the pool's recall of
-        the exhaustive top 5 at 0.965 or more on every Acrobot fit measured (128 fell to 0.89
-        on a 10-minute fit) for up to about 0.5 ms more a query (docs/quasimetric.md).
+        Candidate pool size per query for k-nearest queries (docs/design.md, "Pool 512").
     exhaustive_targets : int
         Target sets of at most this many states are searched exhaustively by default.
 
@@ -214,127 +170,92 @@ class QuasimetricDistance(nn.Module, Distance, _LatentSpace):
         once: ``.pairs(q, t)`` and ``.pairwise(q, t)`` take index arrays into ``states``.
         ``latents``: their encoder latents (``.Z`` of an earlier set), when the encoder has not
         changed since."""
-        return _StateSet(self, self._states(states, "states"), latents)
+        return StateSet(self, self._states(states, "states"), latents)
 
     def index(self, targets, search="auto", pool=None):
         """k-nearest search over ``targets``; ``search`` is "auto", "pool" or "exhaustive";
         ``pool``: the candidate pool of this index (default: the model's ``pool``).
 
         The search, and the distances it returns, are the encoder's even for states a table
-        holds: the table ranks near neighbours worse than the encoder and has no cheap
-        candidate bound (docs/quasimetric.md, "The state table"), so DkNN is unchanged by it."""
-        check_choice(search, "search", ("auto", "pool", "exhaustive"))
+        holds: the table has no cheap candidate bound (docs/design.md, "The state table"), so
+        DkNN is unchanged by it."""
+        check_choice(search, "search", SEARCHES)
         pool = self.config["pool"] if pool is None else check_scalar(pool, "pool",
                                                                       numbers.Integral, low=1)
-        return _LatentIndex(self, self._states(targets, "targets"), search, pool)
+        return LatentIndex(self, self._states(targets, "targets"), search, pool)
 
     # -- training and files ----------------------------------------------------------------------
-    def fit(self, graph_distance, transitions=None, **train_options):
-        # options: cfg (a TrainConfig) or its fields, writer, run_dir, resume, progress
-        """Train on exact distances of ``graph_distance``; see :func:`tsdl_torch.quasimetric.fit`."""
-        from .fit import fit
-        fit(self, graph_distance, transitions=transitions, **train_options)
+    def fit(self, graph_distance, transitions=None, *, callback=None, progress=True,
+            **train_options):
+        """Train on the exact distances of ``graph_distance``; returns ``self``.
+
+        Parameters
+        ----------
+        graph_distance : GraphDistance
+        transitions : Transitions, optional
+            The batch the graph was built from: its episodes give the held-out trajectory
+            split, its actions the groups of the k-nearest recall.
+        callback : FitCallback, optional
+            Receives every step and evaluation (the training jobs log and checkpoint through
+            it).
+        progress : bool
+            Show a progress bar.
+        **train_options
+            ``cfg=`` a :class:`TrainConfig`, or its fields (``steps=``, ``lr=``, ...).
+
+        After the fit, ``fit_history_`` holds the evaluations (a list of dicts) and
+        ``fit_precision_`` the arithmetic the encoder trained in. :class:`Trainer` runs the
+        same fit one stage or one step at a time.
+        """
+        Trainer(self, graph_distance, transitions, callback=callback, **train_options).fit(
+            progress=progress)
         return self
 
-    def save(self, path, extra=None):
-        """Write config, state normalisation, weights and the table (if any; its latents in
-        float16) to one checkpoint file."""
+    def _payload(self):
         sd = {k: v.detach().cpu() for k, v in self.state_dict().items()}
         table = None
         if self.table is not None:
             table = dict(self.table.config)
             sd["table.latents"] = sd["table.latents"].half()
-        save_checkpoint(path, KIND, dict(config=dict(self.config), state_dict=sd, table=table,
-                                         extra=extra or {}))
+        return dict(config=dict(self.config), state_dict=sd, table=table,
+                    extra=getattr(self, "checkpoint_extra_", {}))
+
+    def save(self, path, extra=None):
+        """Write config, state normalisation, weights and the table (if any; its latents in
+        float16) to one checkpoint file. ``extra``: plain data stored beside them (read back as
+        ``checkpoint_extra_``)."""
+        payload = self._payload()
+        payload["extra"] = extra or {}
+        save_checkpoint(path, KIND, payload)
 
     @classmethod
-    def load(cls, path, device=None):
-        data = load_checkpoint(path, KIND)
-        try:
-            model = cls(**data["config"])
-            sd = dict(data["state_dict"])
-            if data.get("table") is not None:
-                n = sd["table.states"].shape[0]
-                model.set_table(StateTable(torch.zeros(n, model.dim), **data["table"]))
-                sd["table.latents"] = sd["table.latents"].float()
-            model.load_state_dict(sd)
-        except (KeyError, TypeError, RuntimeError, ValueError) as exc:
-            raise ValueError(f"checkpoint {str(path)!r} does not match QuasimetricDistance: {exc}") from exc
+    def _from_payload(cls, data, device=None):
+        model = cls(**data["config"])
+        sd = dict(data["state_dict"])
+        if data.get("table") is not None:
+            n = sd["table.states"].shape[0]
+            model.set_table(StateTable(torch.zeros(n, model.dim), **data["table"]))
+            sd["table.latents"] = sd["table.latents"].float()
+        model.load_state_dict(sd)
         model.eval()
         model.checkpoint_extra_ = data.get("extra", {})
         if device is not None:
             model.to(device)
         return model
 
-
-class StateTable(nn.Module, _LatentSpace):
-    """A free latent per state and an IQE head of its own: the fitted embedding of the training
-    states, as Isomap keeps ``embedding_`` for its training points and ``transform``s new ones.
-
-    A :class:`QuasimetricDistance` with a table measures a pair of two table states by the
-    table and any other pair by its encoder. A graph whose neighbouring samples are many
-    transitions apart cannot be resolved state by state by an encoder; a table can, on the
-    states it holds (docs/quasimetric.md). States are matched exactly, in float32 (-0.0 as 0.0).
-
-    Parameters
-    ----------
-    states : array ``(n, state_dim)``
-    latent_dim, component_size, reduction :
-        The table's IQE head.
-
-    Shape:
-        ``rows(x)``: ``(..., state_dim)`` -> ``(...)``; ``latents``: ``(n, latent_dim)``.
-    """
-
-    def __init__(self, states, latent_dim=64, component_size=8, reduction="maxmean"):
-        super().__init__()
-        states = torch.as_tensor(states, dtype=torch.float32)
-        if states.ndim != 2 or len(states) == 0:
-            raise ValueError(f"states must be a non-empty (n, state_dim) array; got shape "
-                             f"{tuple(states.shape)}")
-        self.config = dict(
-            latent_dim=check_scalar(latent_dim, "latent_dim", numbers.Integral, low=2),
-            component_size=check_scalar(component_size, "component_size", numbers.Integral, low=1),
-            reduction=check_choice(reduction, "reduction", ("maxmean", "sum")))
-        self.dim = states.shape[1]
-        self.register_buffer("states", states + 0.0)  # -0.0 -> 0.0
-        self.latents = nn.Parameter(0.5 * torch.randn(len(states), latent_dim))
-        self.head = IQE(latent_dim, component_size, reduction)
-        self.log_scale = nn.Parameter(torch.zeros(()))
-        self._lookup = None  # the graph's exact row lookup, built on first use
-
-    def _load_from_state_dict(self, *args, **kwargs):
-        super()._load_from_state_dict(*args, **kwargs)
-        self._lookup = None
-
-    def extra_repr(self):
-        return f"n={len(self.states)}, " + ", ".join(f"{k}={v!r}" for k, v in self.config.items())
-
-    @property
-    def device(self):
-        return self.states.device
-
-    def rows(self, X):
-        """Row of each state in the table, or -1, matched in float32 (the table's precision).
-        Shape: numpy or torch ``(..., state_dim)`` -> numpy ``(...)``."""
-        if torch.is_tensor(X):
-            X = X.detach().cpu().numpy()
-        X = np.asarray(X)
-        if X.shape[-1] != self.dim:
-            raise ValueError(f"states must have {self.dim} features (the table's state "
-                             f"dimension); got shape {tuple(X.shape)}")
-        if self._lookup is None:
-            self._lookup = RowLookup(self.states.cpu().numpy(), np.arange(len(self.states)))
-        flat = X.reshape(-1, self.dim).astype(np.float32)
-        return self._lookup(flat).reshape(X.shape[:-1])
-
-    def latents_numpy(self):
-        """The table's latents as a float64 numpy array ``(n, latent_dim)``."""
-        return self.latents.detach().double().cpu().numpy()
+    @classmethod
+    def load(cls, path, device=None):
+        """Read a model written by :meth:`save` (on the CPU when no GPU is there)."""
+        data = load_checkpoint(path, KIND)
+        try:
+            return cls._from_payload(data, device)
+        except (KeyError, TypeError, RuntimeError, ValueError) as exc:
+            raise ValueError(f"checkpoint {str(path)!r} does not match QuasimetricDistance: "
+                             f"{exc}") from exc
 
 
-class _StateSet:
-    """See :meth:`QuasimetricDistance.state_set`."""
+class StateSet:
+    """Distances among a fixed set of states; see :meth:`QuasimetricDistance.state_set`."""
 
     def __init__(self, model, states, Z=None):
         self.model, self.Z = model, model.latents(states) if Z is None else Z
@@ -377,85 +298,3 @@ def _routed_pairwise(model, ZX, ZY, rx, ry, T=None):
     return D
 
 
-def load(path, device=None):
-    """Load a :class:`QuasimetricDistance` saved by ``save`` (CPU when no GPU is present)."""
-    return QuasimetricDistance.load(path, device=device)
-
-
-class _LatentIndex(NeighborIndex):
-    """Targets encoded once; queries re-rank a latent-space candidate pool (or go exhaustive)."""
-
-    def __init__(self, model, targets, search, pool):
-        self.model = model
-        self.n_targets = len(targets)
-        self.search, self.pool = search, pool
-        self.latents_ = model.latents(targets)
-        # the candidate space: the principal axes of the target latents that hold all but 1e-4
-        # of their variance (a trained encoder's latents are nearly flat: 41 of 256 axes on
-        # Acrobot), so a query reads a few MB instead of the whole latent table
-        self._mean = self.latents_.mean(0) if len(targets) else np.zeros(self.latents_.shape[1])
-        centred = self.latents_ - self._mean
-        w, V = np.linalg.eigh(centred.T @ centred)
-        w, V = w[::-1], V[:, ::-1]
-        total = w.sum()
-        r = int(np.searchsorted(np.cumsum(w) / total, 1 - 1e-4) + 1) if total > 0 else 1
-        self._axes = np.ascontiguousarray(V[:, :min(r, len(w))])
-        self._z = torch.as_tensor(centred @ self._axes, dtype=torch.float32, device=model.device)
-        self._z_sq = (self._z * self._z).sum(1)
-
-    def candidates(self, ZX, c, chunk_entries=1 << 24):
-        """The ``c`` targets nearest to each query latent in L2 (on the principal axes of the
-        target latents): ``(len(ZX), c)`` target ids.
-
-        IQE and MRN are bounded above by a multiple of the latent L1 (and so L2) distance, and
-        a trained encoder places a state's nearest targets among its latent L2 neighbours; one
-        matrix product per chunk of queries finds those, on the model's device.
-        """
-        rows = max(1, chunk_entries // max(1, self.n_targets))
-        P = (ZX - self._mean) @ self._axes
-        out = []
-        for s in range(0, len(ZX), rows):
-            q = torch.as_tensor(P[s:s + rows], dtype=torch.float32, device=self._z.device)
-            # |q|^2 is the same along a row and does not change the ranking
-            d2 = self._z_sq[None] - 2.0 * (q @ self._z.T)
-            out.append(torch.topk(d2, c, dim=1, largest=False, sorted=False).indices.cpu().numpy())
-        return np.concatenate(out).astype(np.int64) if out else np.empty((0, c), np.int64)
-
-    def query(self, X, k):
-        _check_k(k)
-        X = self.model._states(X, "X")
-        ZX = self.model.latents(X)
-        n, m = len(X), self.n_targets
-        kk = min(k, m)
-        # a query costs a pass over every target exhaustively, over `pool` of them otherwise
-        small = m <= max(self.model.config["exhaustive_targets"], self.pool)
-        if self.search == "exhaustive" or (self.search == "auto" and small):
-            d = np.empty((n, kk))
-            i = np.empty((n, kk), np.int64)
-            rows = max(1, 2_000_000 // max(m, 1))
-            for s in range(0, n, rows):
-                D = self.model.latent_pairwise(ZX[s:s + rows], self.latents_)
-                d[s:s + rows], i[s:s + rows] = _topk(D, kk)
-        else:
-            c = min(max(self.pool, kk), m)
-            cand = self.candidates(ZX, c)
-            q = np.repeat(np.arange(n), c)
-            D = self.model.latent_pairs(ZX, self.latents_, q, cand.ravel()).reshape(n, c)
-            dd, jj = _topk(D, kk)
-            d, i = dd, np.take_along_axis(cand, jj, 1)
-        if kk < k:  # fewer targets than k: pad as the interface says
-            d = np.concatenate([d, np.full((n, k - kk), np.inf)], 1)
-            i = np.concatenate([i, np.full((n, k - kk), -1, np.int64)], 1)
-        return d, i
-
-
-def _topk(D, k):
-    """The k smallest entries of each row, sorted (ties by column)."""
-    if k < D.shape[1]:
-        part = np.argpartition(D, k - 1, axis=1)[:, :k]
-    else:
-        part = np.broadcast_to(np.arange(D.shape[1]), D.shape).copy()
-    vals = np.take_along_axis(D, part, 1)
-    order = np.argsort(vals, axis=1, kind="stable")
-    idx = np.take_along_axis(part, order, 1)
-    return np.take_along_axis(D, idx, 1), idx

@@ -6,7 +6,8 @@ import numpy as np
 
 def distance_field_figure(model, graph_distance, source_node, max_points=20000, seed=0):
     """Distances from one state to the others, learned vs exact, on a 2-D PCA projection."""
-    import matplotlib
+    from .._extras import require
+    matplotlib = require("matplotlib", "the distance-field figure")
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
