@@ -1,14 +1,7 @@
-# acrobot: thesis epsilon 0.13 (chapter 6). Every key is a field of tsdl_torch.config.DkNNConfig.
+# The main job on acrobot: python -m train.dknn --config configs/acrobot.yaml [key=value ...]
+# Every key is a field of tsdl_torch.jobs.DkNNConfig (python -m train.dknn --help); the keys not
+# given take the library's defaults, and epsilon the thesis's value for the domain (0.13,
+# tsdl_torch.envs.THESIS_EPSILON).
 env: acrobot
 n_episodes: 100
-seed: 0
-epsilon: 0.13
-weighting: proportional
-directed: true
-standardize: false
-k: 5
-gamma: 0.99
-k_landmark: 5
-methods: [tsdl, l2]
 test_episodes: 10
-test_seed: 10000

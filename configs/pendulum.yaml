@@ -1,14 +1,7 @@
-# pendulum: thesis epsilon 0.06 (chapter 6). Every key is a field of tsdl_torch.config.DkNNConfig.
+# The main job on pendulum: python -m train.dknn --config configs/pendulum.yaml [key=value ...]
+# Every key is a field of tsdl_torch.jobs.DkNNConfig (python -m train.dknn --help); the keys not
+# given take the library's defaults, and epsilon the thesis's value for the domain (0.06,
+# tsdl_torch.envs.THESIS_EPSILON).
 env: pendulum
 n_episodes: 60
-seed: 0
-epsilon: 0.06
-weighting: proportional
-directed: true
-standardize: false
-k: 5
-gamma: 0.99
-k_landmark: 5
-methods: [tsdl, l2]
 test_episodes: 10
-test_seed: 10000

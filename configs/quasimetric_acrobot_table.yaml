@@ -1,16 +1,9 @@
 # The neural quasimetric on Acrobot with a state table: the default encoder for 4 minutes, then
-# a 64-coordinate latent per training state for 6 minutes (docs/quasimetric.md, "The state
-# table"). k-nearest search and DkNN use the encoder, as without the table.
-# Every key is a field of tsdl_torch.config.QuasimetricJobConfig.
+# a 64-coordinate latent per training state for 6 minutes (docs/design.md, "The state table").
+# k-nearest search and DkNN use the encoder, as without the table.
+# Every key is a field of tsdl_torch.jobs.QuasimetricJobConfig.
 env: acrobot
 n_episodes: 100
-seed: 0
-epsilon: 0.13
-head: iqe
-latent_dim: 256
-hidden: 256
-n_layers: 3
-loss: log
 steps: 100000
 time_limit: 240
 table: true

@@ -4,7 +4,8 @@ import warnings
 import pytest
 import yaml
 
-from tsdl_torch.config import DkNNConfig, load_config, parse_args
+from tsdl_torch.config import load_config, parse_args
+from tsdl_torch.jobs import DkNNConfig
 from train import dknn as main_job
 
 
@@ -37,7 +38,7 @@ def test_main_job_end_to_end(tmp_path):
 
 def test_default_run_folder_name(tmp_path):
     cfg = load_config(DkNNConfig, overrides=[f"run_root={tmp_path}", "env=acrobot", "seed=3"])
-    from tsdl_torch.runlog import Run
+    from tsdl_torch.jobs.runlog import Run
     run = Run(cfg, "acrobot", "dknn")
     run.writer.close()
     name = run.dir.name.split("__")
@@ -69,9 +70,39 @@ def test_unknown_key_in_yaml_and_cli_exit(tmp_path, capsys):
     assert "learning_rate" in capsys.readouterr().err
 
 
-def test_shipped_configs_load():
+def test_shipped_configs_load_with_the_thesis_epsilon():
     from pathlib import Path
+
+    from tsdl_torch.jobs.config import epsilon_for
     eps = dict(cartpole=0.25, catcher=0.19, acrobot=0.13, pendulum=0.06, lunarlander=0.05)
     for name, e in eps.items():
         cfg = load_config(DkNNConfig, Path(__file__).parents[1] / "configs" / f"{name}.yaml")
-        assert cfg.env == name and cfg.epsilon == e
+        assert cfg.env == name and cfg.epsilon is None and epsilon_for(cfg) == e
+    cfg = load_config(DkNNConfig, overrides=["env=CartPole-v1"])  # no thesis value to take
+    with pytest.raises(ValueError, match="'epsilon' has no default for env 'CartPole-v1'"):
+        epsilon_for(cfg)
+    assert epsilon_for(load_config(DkNNConfig, overrides=["env=CartPole-v1", "epsilon=0.3"])) == 0.3
+
+
+def test_main_job_saves_policies_that_load_and_act(tmp_path):
+    import gymnasium as gym
+    import numpy as np
+
+    import tsdl_torch as T
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        assert main_job.main(["env=cartpole", "n_episodes=6", "test_episodes=1",
+                              f"run_root={tmp_path}", "run_name=r", "progress=false"]) == 0
+    metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    for method in ("tsdl", "l2"):
+        assert metrics[method]["policy"] == str(tmp_path / "r" / f"policy_{method}.pt")
+    # the README's three lines
+    policy = T.load(tmp_path / "r" / "policy_tsdl.pt")
+    obs, _ = gym.make("tsdl/CartPole-v0").reset(seed=0)
+    action = policy.act(obs)
+    assert action in (0, 1) and isinstance(action, int)
+    assert isinstance(policy.distance, T.GraphDistance)
+    tr = T.Transitions.load(tmp_path / "r" / "transitions.npz")
+    refit = T.DkNN(T.GraphDistance(T.TSDLGraph.build(tr, 0.25)), tr).fit()
+    X = tr.observations[:20] + 0.01
+    np.testing.assert_array_equal(policy.q_values(X), refit.q_values(X))

@@ -7,8 +7,8 @@ TensorBoard events). ``resume=true run_name=<folder>`` continues a killed run.
 import json
 import sys
 
-from tsdl_torch.config import QuasimetricJobConfig, parse_args
-from tsdl_torch.training import run_quasimetric
+from tsdl_torch.config import parse_args
+from tsdl_torch.jobs import QuasimetricJobConfig, run_quasimetric
 
 
 def main(argv=None):

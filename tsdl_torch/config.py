@@ -1,19 +1,26 @@
-"""Typed config dataclasses, read from YAML and overridden from the command line.
+"""The config machinery: typed dataclasses, read from YAML and overridden from the command line.
 
 A config is a dataclass whose fields carry their checks in ``metadata``: ``help`` (the documented
 meaning, shown by ``--help``), ``low`` / ``high`` (inclusive bounds, or ``low_open`` for an open
 lower bound) and ``choices``. :func:`load_config` rejects unknown keys, wrong types and values
 out of range with a ``ValueError`` naming the key, the allowed values and the value given.
+
+A default that the library already has (a constructor's parameter) is read from it with
+:func:`default_of`, so that it is written in one place. The job configs live with the jobs
+(``tsdl_torch.jobs.config``), the training options with the trainer
+(``tsdl_torch.quasimetric.TrainConfig``).
 """
 from __future__ import annotations
 
 import argparse
 import contextlib
 import dataclasses
+import inspect
 import math
 import types
 import typing
-from dataclasses import dataclass, field
+import warnings
+from dataclasses import field
 from pathlib import Path
 from typing import Optional
 
@@ -24,140 +31,31 @@ def _f(default, help, **checks):
     return field(default=default, metadata=dict(help=help, **checks))
 
 
-@dataclass
-class DkNNConfig:
-    """The main job: random episodes -> TSDL graph -> DkNN (TSDL and L2) -> test episodes."""
-
-    env: str = _f("cartpole", "domain name (cartpole, catcher, acrobot, pendulum, lunarlander) "
-                  "or any gymnasium id with a Discrete action space")
-    n_episodes: int = _f(200, "random training episodes to collect", low=1)
-    seed: int = _f(0, "seed of the training episodes (and of sparsification)", low=0)
-    data: Optional[str] = _f(None, "load the training transitions from this .npz instead of "
-                             "collecting them")
-    epsilon: float = _f(0.25, "radius of the epsilon-neighbourhoods (Algorithm 1)", low=0,
-                        low_open=True)
-    weighting: str = _f("proportional", "edge weights of epsilon-edges",
-                        choices=("proportional", "binary"))
-    directed: bool = _f(True, "keep edges one-way (False: add each edge in both directions)")
-    standardize: bool = _f(False, "divide features by their std before L2 (graph and L2-DkNN)")
-    sparsify_eta: Optional[float] = _f(None, "if set, sparsify the graph with this radius "
-                                       "(Algorithm 2)", low=0, low_open=True)
-    k: int = _f(5, "neighbours per (state, action) in DkNN", low=1)
-    gamma: float = _f(0.99, "discount factor, in [0, 1)", low=0.0, high_open=1.0)
-    k_landmark: int = _f(5, "L2-nearest nodes used by the landmark extension for novel states",
-                         low=1)
-    tol: float = _f(1e-6, "value-iteration stopping tolerance (max-norm change)", low=0,
-                    low_open=True)
-    max_iter: int = _f(10_000, "value-iteration sweep cap", low=1)
-    methods: list = _f(("tsdl", "l2"), "distances to fit DkNN with", choices=("tsdl", "l2"))
-    test_episodes: int = _f(20, "test episodes per policy", low=1)
-    test_seed: int = _f(10_000, "seed of the test episodes", low=0)
-    run_root: str = _f("runs", "folder that receives runs/<env>__dknn__<seed>__<time>/")
-    run_name: Optional[str] = _f(None, "run folder name (default: <env>__dknn__<seed>__<time>)")
-    device: str = _f("cpu", "torch device for neural parts (the exact path runs on the CPU)")
-    progress: bool = _f(True, "show progress bars")
+def default_of(func, name):
+    """The default of parameter ``name`` of ``func`` (a function, method or class): a config
+    field that mirrors a library parameter takes its default from here."""
+    param = inspect.signature(func).parameters.get(name)
+    if param is None or param.default is inspect.Parameter.empty:
+        raise ValueError(f"{getattr(func, '__qualname__', func)} has no parameter {name!r} with "
+                         f"a default")
+    return param.default
 
 
-LOSSES = ("discounted", "mse", "log")
+# old name -> (module, name): kept for one release, with a DeprecationWarning
+_MOVED = {"DkNNConfig": ("tsdl_torch.jobs.config", "DkNNConfig"),
+          "QuasimetricJobConfig": ("tsdl_torch.jobs.config", "QuasimetricJobConfig"),
+          "TrainConfig": ("tsdl_torch.quasimetric.trainer", "TrainConfig"),
+          "LOSSES": ("tsdl_torch.quasimetric.losses", "LOSSES")}
 
 
-@dataclass
-class TrainConfig:
-    """How a QuasimetricDistance is fitted to exact graph distances."""
-
-    steps: int = _f(4000, "optimisation steps (the learning-rate schedule spans them, or "
-                    "time_limit when that comes first)", low=1)
-    time_limit: Optional[float] = _f(None, "stop after this many seconds of training", low=0,
-                                     low_open=True)
-    lr: float = _f(2e-3, "peak learning rate (AdamW)", low=0, low_open=True)
-    weight_decay: float = _f(0.0, "AdamW weight decay", low=0)
-    warmup: int = _f(200, "linear warm-up steps, then cosine decay to lr / 20", low=0)
-    loss: str = _f("log", "log (default): MSE of log(1+d) on finite pairs; mse: MSE of d on "
-                   "finite pairs (both with a hinge pushing unreachable pairs above the largest "
-                   "finite distance); discounted: MSE of gamma^d, unreachable pairs have target 0",
-                   choices=LOSSES)
-    loss_gamma: float = _f(0.99, "base of the discounted loss", low=0, low_open=True,
-                           high_open=1.0)
-    local_pairs: int = _f(2048, "local pairs per step (bounded-search neighbourhoods)", low=0)
-    k_local: int = _f(32, "neighbourhood size of the local pairs", low=1)
-    candidate_pairs: int = _f(2048, "candidate pairs per step (sources x their L2-nearest states)",
-                              low=0)
-    n_candidates: int = _f(128, "L2-nearest states per source that candidate pairs draw from",
-                           low=1)
-    local_weight: float = _f(1.0, "weight of the local and candidate losses against the global "
-                             "one", low=0)
-    global_sources: int = _f(16, "sources per step for global pairs", low=1)
-    global_dests: int = _f(256, "destinations per source per step", low=1)
-    reverse_pairs: bool = _f(False, "also train on reverse rows (distances from every training "
-                             "source to a pool of destinations, by Dijkstra on the reversed "
-                             "graph): a grid of global_dests sources x global_sources "
-                             "destinations a step, sharing the global pairs' loss weight")
-    source_pool: int = _f(256, "Dijkstra rows kept for global pairs", low=1)
-    refresh_every: int = _f(50, "steps between partial refreshes of the global source pool",
-                            low=1)
-    refresh_count: int = _f(32, "pool sources replaced at each refresh", low=1)
-    table: bool = _f(False, "after the encoder, fit a StateTable: a free latent per training "
-                     "state with an IQE head of its own. A pair of two training states is then "
-                     "measured by the table, any other pair by the encoder. Costs table_dim x 2 "
-                     "bytes per state in the checkpoint")
-    table_dim: int = _f(64, "latent size of the table", low=2)
-    table_steps: int = _f(20_000, "optimisation steps of the table stage", low=1)
-    table_time_limit: Optional[float] = _f(None, "stop the table stage after this many seconds",
-                                           low=0, low_open=True)
-    table_lr: float = _f(1e-2, "peak learning rate of the table (Adam; cosine decay to 1/20 over "
-                         "table_steps or table_time_limit)", low=0, low_open=True)
-    table_dests: int = _f(1024, "table stage: random destinations per pool row (and sources per "
-                          "pool column) a step, with global_sources rows and columns and "
-                          "local_pairs local pairs", low=1)
-    table_refresh: int = _f(4, "table stage: pool rows and columns replaced every 10 steps",
-                            low=0)
-    holdout: float = _f(0.1, "fraction of episodes held out for the trajectory split", low=0,
-                        high_open=1.0)
-    evaluate: bool = _f(True, "compute the held-out metrics (False: train only, e.g. inside "
-                        "an experiment cell)")
-    eval_every: int = _f(500, "steps between evaluations", low=1)
-    eval_sources: int = _f(200, "sources of each evaluation split", low=1)
-    eval_dests: int = _f(256, "random destinations per evaluation source", low=1)
-    eval_k: int = _f(5, "k of the k-nearest recall", low=1)
-    checkpoint_every: int = _f(500, "steps between resumable checkpoints (with a run folder)",
-                               low=1)
-    precision: str = _f("fp32", "the encoder's arithmetic in training steps: fp32 (default), "
-                        "bf16 (autocast; the head, the loss and the weights stay float32), or "
-                        "auto: bf16 where the device multiplies bf16 natively (CPUs with "
-                        "AVX512-BF16 or AMX, CUDA GPUs that support it), else fp32. Distances "
-                        "after training are float32 either way", choices=("auto", "bf16", "fp32"))
-    threads: int = _f(0, "torch and numba threads (0: their defaults)", low=0)
-    seed: int = _f(0, "seed of the splits and the pair sampling", low=0)
-
-
-@dataclass
-class QuasimetricJobConfig(TrainConfig):
-    """The neural quasimetric job: random episodes -> exact graph -> fit the network -> runs/."""
-
-    env: str = _f("acrobot", "domain name or gymnasium id")
-    n_episodes: int = _f(100, "random training episodes to collect", low=1)
-    data: Optional[str] = _f(None, "load the training transitions from this .npz")
-    epsilon: float = _f(0.13, "radius of the epsilon-neighbourhoods (Algorithm 1)", low=0,
-                        low_open=True)
-    standardize: bool = _f(False, "standardise features before the graph's L2 distances")
-    head: str = _f("iqe", "quasimetric head (iqe, mrn) or baseline (mlp, l2)",
-                   choices=("iqe", "mrn", "mlp", "l2"))
-    latent_dim: int = _f(256, "latent size", low=2)
-    hidden: int = _f(256, "encoder hidden width", low=1)
-    n_layers: int = _f(3, "encoder hidden layers", low=1)
-    component_size: int = _f(8, "IQE coordinates per component", low=1)
-    reduction: str = _f("maxmean", "IQE component reduction", choices=("maxmean", "sum"))
-    pool: int = _f(512, "candidate pool per query for k-nearest search", low=1)
-    dknn_test_episodes: int = _f(0, "after training, test DkNN with the learned distance for this "
-                                 "many episodes (0: skip)", low=0)
-    k: int = _f(5, "DkNN neighbours (for the DkNN test)", low=1)
-    gamma: float = _f(0.99, "DkNN discount (for the DkNN test)", low=0.0, high_open=1.0)
-    test_seed: int = _f(10_000, "seed of the test episodes", low=0)
-    run_root: str = _f("runs", "folder that receives runs/<env>__quasimetric-<head>__<seed>__<time>/")
-    run_name: Optional[str] = _f(None, "run folder name (needed with resume)")
-    resume: bool = _f(False, "continue the run in run_root/run_name from its last checkpoint")
-    device: str = _f("cpu", "torch device (cpu, cuda)")
-    progress: bool = _f(True, "show progress bars")
+def __getattr__(name):
+    if name in _MOVED:
+        import importlib
+        module, attr = _MOVED[name]
+        warnings.warn(f"tsdl_torch.config.{name} is deprecated: use {module}.{attr}",
+                      DeprecationWarning, stacklevel=2)
+        return getattr(importlib.import_module(module), attr)
+    raise AttributeError(f"module 'tsdl_torch.config' has no attribute {name!r}")
 
 
 def subconfig(cls, cfg):

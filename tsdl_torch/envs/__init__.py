@@ -12,7 +12,8 @@ import gymnasium
 from tsdl_torch.envs.catcher import CatcherEnv
 from tsdl_torch.envs.pendulum import TORQUES, DiscretePendulumEnv
 
-__all__ = ["DOMAINS", "CatcherEnv", "DiscretePendulumEnv", "TORQUES", "register_envs"]
+__all__ = ["DOMAINS", "THESIS_EPSILON", "CatcherEnv", "DiscretePendulumEnv", "TORQUES",
+           "register_envs"]
 
 #: Short domain name -> gymnasium env id.
 DOMAINS: dict[str, str] = {
@@ -22,6 +23,11 @@ DOMAINS: dict[str, str] = {
     "pendulum": "tsdl/Pendulum-v1",
     "lunarlander": "tsdl/LunarLander-v0",
 }
+
+#: The thesis's epsilon per domain (chapter 6): the default radius of the graph's
+#: epsilon-neighbourhoods in every job and experiment.
+THESIS_EPSILON: dict[str, float] = dict(cartpole=0.25, catcher=0.19, acrobot=0.13, pendulum=0.06,
+                                        lunarlander=0.05)
 
 _SPECS: dict[str, dict] = {
     "tsdl/CartPole-v0": dict(

@@ -9,9 +9,11 @@ Adding a DkNN method is one function and one registration line; the shared part 
 random episodes, build the TSDL graph when the method asks for it, fit DkNN, test the policy) is
 :func:`run_dknn`::
 
-    @register_distance("tsdl_neural", defaults=dict(GRAPH_PARAMS, epochs=100), needs_graph=True)
-    def neural(transitions, graph, params):          # -> a tsdl_torch Distance
+    @register_distance("tsdl_neural", defaults=dict(GRAPH_PARAMS, steps=100), needs_graph=True)
+    def neural(transitions, graph, params, seed):    # -> a tsdl_torch Distance
         return QuasimetricDistance(...).fit(GraphDistance(graph, params["k_landmark"]))
+
+``seed`` is the cell's seed: a method that draws random numbers of its own seeds them with it.
 
 A method that is not DkNN (PPO, TRPO) registers a whole cell function with
 ``register_method(name, defaults)(fn)``, ``fn(cell, log) -> dict``.
@@ -34,15 +36,14 @@ from typing import Callable, Optional
 
 import numpy as np
 
+from ..config import default_of
 from ..data import Transitions, collect
 from ..distances import GraphDistance, L2Distance
 from ..dknn import AGGREGATIONS, DkNN
-from ..envs import DOMAINS
+from ..envs import DOMAINS, THESIS_EPSILON
 from ..evaluation import evaluate
 from ..graph import WEIGHTINGS, TSDLGraph, sparsify
-
-#: The thesis's epsilon per domain (chapter 6; the same values as configs/<domain>.yaml).
-THESIS_EPSILON = dict(cartpole=0.25, catcher=0.19, acrobot=0.13, pendulum=0.06, lunarlander=0.05)
+from ..quasimetric import QuasimetricDistance, TrainConfig
 
 #: Parameters of every DkNN method. ``aggregation``: "mean" is eq. 3.1 (the thesis's method),
 #: "normalized" a variant (DkNN's docstring). ``reward_offset`` is added to every training reward
@@ -50,12 +51,16 @@ THESIS_EPSILON = dict(cartpole=0.25, catcher=0.19, acrobot=0.13, pendulum=0.06, 
 #: alone only where no episode terminates (Pendulum): where one can, it changes the value of
 #: ending an episode against going on (a positive offset rewards surviving), so it is a variant
 #: for such domains only; cells record ``terminated_transitions`` to show which case applied.
-DKNN_PARAMS = dict(k=5, gamma=0.99, standardize=False, tol=1e-6, max_iter=10_000,
-                   aggregation="mean", reward_offset=0.0)
+#: The defaults are the library's (DkNN's, TSDLGraph.build's and GraphDistance's parameters).
+DKNN_PARAMS = dict({key: default_of(DkNN, key) for key in ("k", "gamma")},
+                   standardize=default_of(TSDLGraph.build, "standardize"),
+                   **{key: default_of(DkNN, key) for key in ("tol", "max_iter", "aggregation")},
+                   reward_offset=0.0)
 #: Parameters of DkNN on a TSDL graph (Algorithm 1, optionally Algorithm 2). ``epsilon=None``
 #: means the thesis's epsilon of the domain.
-GRAPH_PARAMS = dict(DKNN_PARAMS, epsilon=None, weighting="proportional", directed=True,
-                    sparsify_eta=None, k_landmark=5)
+GRAPH_PARAMS = dict(DKNN_PARAMS, epsilon=None,
+                    **{key: default_of(TSDLGraph.build, key) for key in ("weighting", "directed")},
+                    sparsify_eta=None, k_landmark=default_of(GraphDistance, "k_landmark"))
 
 
 @dataclass
@@ -117,7 +122,8 @@ def register_method(name, defaults, choices=None):
 
 
 def register_distance(name, defaults, needs_graph=False, choices=None):
-    """Decorator: register a DkNN method from ``fn(transitions, graph, params) -> Distance``.
+    """Decorator: register a DkNN method from ``fn(transitions, graph, params, seed) ->
+    Distance``.
 
     ``graph`` is the (sparsified, if ``sparsify_eta`` is set) TSDL graph built from the cell's
     episodes when ``needs_graph``, else ``None``; ``defaults`` must then include GRAPH_PARAMS.
@@ -232,7 +238,7 @@ def run_dknn(cell, log, *, build, needs_graph):
         out.update(states=graph.n_nodes, edges=graph.n_edges,
                    graph_seconds=time.perf_counter() - t)
     t = time.perf_counter()
-    dist = build(tr, graph, p)
+    dist = build(tr, graph, p, cell.seed)
     out["distance_seconds"] = time.perf_counter() - t
     t = time.perf_counter()
     model = DkNN(dist, _offset_rewards(tr, p["reward_offset"]), k=p["k"], gamma=p["gamma"],
@@ -269,36 +275,46 @@ def _offset_rewards(tr, offset):
 
 
 @register_distance("tsdl", GRAPH_PARAMS, needs_graph=True)
-def tsdl_distance(transitions, graph, params):
+def tsdl_distance(transitions, graph, params, seed):
     """Exact TSDL distance: shortest paths in the TSDL graph (landmark extension off it)."""
     return GraphDistance(graph, k_landmark=params["k_landmark"])
 
 
 @register_distance("l2", DKNN_PARAMS)
-def l2_distance(transitions, graph, params):
+def l2_distance(transitions, graph, params, seed):
     """Ambient L2 distance (features divided by their std when ``standardize``)."""
     return L2Distance.standardized(transitions) if params["standardize"] else L2Distance()
 
 
-#: Parameters of the neural quasimetric fitted to the cell's exact TSDL graph.
-NEURAL_PARAMS = dict(GRAPH_PARAMS, head="iqe", latent_dim=256, hidden=256, n_layers=3,
-                     loss="log", fit_steps=1500, fit_seconds=120.0, pool=128)
+#: The experiments' declared override of the fit's budget: a cell trains for at most
+#: ``fit_steps`` steps or ``fit_seconds`` seconds (TrainConfig's ``steps`` and ``time_limit``), so
+#: that a sweep fits its hours; the profiles shorten it further for large cells.
+NEURAL_FIT_OVERRIDE = dict(fit_steps=1500, fit_seconds=120.0)
+#: Parameters of the neural quasimetric fitted to the cell's exact TSDL graph: the model's and
+#: the trainer's defaults, and the override above.
+NEURAL_PARAMS = dict(GRAPH_PARAMS,
+                     **{key: default_of(QuasimetricDistance, key)
+                        for key in ("head", "latent_dim", "hidden", "n_layers")},
+                     loss=TrainConfig().loss, **NEURAL_FIT_OVERRIDE,
+                     pool=default_of(QuasimetricDistance, "pool"))
 
 
 @register_distance("tsdl_neural", NEURAL_PARAMS, needs_graph=True,
                    choices=dict(head=("iqe", "mrn", "mlp", "l2"),
                                 loss=("discounted", "mse", "log")))
-def neural_distance(transitions, graph, params):
+def neural_distance(transitions, graph, params, seed):
     """Neural TSDL distance: a QuasimetricDistance fitted to the exact graph distances (no
-    held-out evaluation inside a cell); DkNN then uses only the network, not the graph."""
+    held-out evaluation inside a cell); DkNN then uses only the network, not the graph. The
+    cell's seed draws the initial weights and the training pairs."""
     import torch
-    from ..quasimetric import QuasimetricDistance
 
-    torch.manual_seed(0)
-    model = QuasimetricDistance(transitions.state_dim, head=params["head"],
-                                latent_dim=params["latent_dim"], hidden=params["hidden"],
-                                n_layers=params["n_layers"], pool=params["pool"])
+    with torch.random.fork_rng(devices=[]):  # the caller's torch generator is left as it was
+        torch.manual_seed(seed)
+        model = QuasimetricDistance(transitions.state_dim, head=params["head"],
+                                    latent_dim=params["latent_dim"], hidden=params["hidden"],
+                                    n_layers=params["n_layers"], pool=params["pool"])
     model.fit(GraphDistance(graph, k_landmark=params["k_landmark"]), transitions,
               steps=params["fit_steps"], time_limit=params["fit_seconds"], loss=params["loss"],
-              evaluate=False, progress=False, warmup=min(200, params["fit_steps"] // 5))
+              evaluate=False, progress=False, warmup=min(200, params["fit_steps"] // 5),
+              seed=seed)
     return model

@@ -1,0 +1,118 @@
+"""The config dataclasses of the jobs.
+
+Each field is a documented, checked config key (``--help`` lists them). Where a key is a
+parameter of the library, its default is read from the library (:func:`default_of`), so that
+it is written once.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+from ..config import _f, default_of
+from ..distances import GraphDistance
+from ..dknn import AGGREGATIONS, DkNN
+from ..envs import DOMAINS, THESIS_EPSILON
+from ..graph import WEIGHTINGS, TSDLGraph
+from ..quasimetric import HEADS, QuasimetricDistance, TrainConfig
+
+_EPSILON_HELP = ("radius of the epsilon-neighbourhoods (Algorithm 1); default: the thesis's for "
+                 f"the domain ({', '.join(f'{k} {v}' for k, v in THESIS_EPSILON.items())})")
+
+
+def epsilon_for(cfg):
+    """The config's epsilon, or the thesis's for its domain."""
+    if cfg.epsilon is not None:
+        return cfg.epsilon
+    if cfg.env not in THESIS_EPSILON:
+        raise ValueError(f"config key 'epsilon' has no default for env {cfg.env!r}; give it "
+                         f"(domains with one: {sorted(THESIS_EPSILON)})")
+    return THESIS_EPSILON[cfg.env]
+
+
+@dataclass
+class DkNNConfig:
+    """The main job: random episodes -> TSDL graph -> DkNN (TSDL and L2) -> test episodes."""
+
+    env: str = _f("cartpole", f"domain name ({', '.join(DOMAINS)}) or any gymnasium id with a "
+                  "Discrete action space")
+    n_episodes: int = _f(200, "random training episodes to collect", low=1)
+    seed: int = _f(0, "seed of the training episodes (and of sparsification)", low=0)
+    data: Optional[str] = _f(None, "load the training transitions from this .npz instead of "
+                             "collecting them")
+    epsilon: Optional[float] = _f(None, _EPSILON_HELP, low=0, low_open=True)
+    weighting: str = _f(default_of(TSDLGraph.build, "weighting"),
+                        "edge weights of epsilon-edges", choices=WEIGHTINGS)
+    directed: bool = _f(default_of(TSDLGraph.build, "directed"),
+                        "keep edges one-way (False: add each edge in both directions)")
+    standardize: bool = _f(default_of(TSDLGraph.build, "standardize"),
+                           "divide features by their std before L2 (graph and L2-DkNN)")
+    sparsify_eta: Optional[float] = _f(None, "if set, sparsify the graph with this radius "
+                                       "(Algorithm 2)", low=0, low_open=True)
+    k: int = _f(default_of(DkNN, "k"), "neighbours per (state, action) in DkNN", low=1)
+    gamma: float = _f(default_of(DkNN, "gamma"), "discount factor, in [0, 1)", low=0.0,
+                      high_open=1.0)
+    k_landmark: int = _f(default_of(GraphDistance, "k_landmark"),
+                         "L2-nearest nodes used by the landmark extension for novel states", low=1)
+    tol: float = _f(default_of(DkNN, "tol"),
+                    "value-iteration stopping tolerance (max-norm change)", low=0, low_open=True)
+    max_iter: int = _f(default_of(DkNN, "max_iter"), "value-iteration sweep cap", low=1)
+    aggregation: str = _f(default_of(DkNN, "aggregation"),
+                          "mean (eq. 3.1) or normalized (a variant; see DkNN)",
+                          choices=AGGREGATIONS)
+    methods: list = _f(("tsdl", "l2"), "distances to fit DkNN with", choices=("tsdl", "l2"))
+    test_episodes: int = _f(20, "test episodes per policy", low=1)
+    test_seed: int = _f(10_000, "seed of the test episodes", low=0)
+    run_root: str = _f("runs", "folder that receives runs/<env>__dknn__<seed>__<time>/")
+    run_name: Optional[str] = _f(None, "run folder name (default: <env>__dknn__<seed>__<time>)")
+    device: str = _f("cpu", "torch device for neural parts (the exact path runs on the CPU)")
+    progress: bool = _f(True, "show progress bars")
+
+
+def _model_default(name):
+    return default_of(QuasimetricDistance, name)
+
+
+@dataclass
+class QuasimetricJobConfig(TrainConfig):
+    """The neural quasimetric job: random episodes -> exact graph -> fit the network -> runs/.
+
+    The training options are :class:`~tsdl_torch.quasimetric.TrainConfig`'s; the model's are
+    :class:`~tsdl_torch.quasimetric.QuasimetricDistance`'s."""
+
+    env: str = _f("acrobot", "domain name or gymnasium id")
+    n_episodes: int = _f(100, "random training episodes to collect", low=1)
+    data: Optional[str] = _f(None, "load the training transitions from this .npz")
+    epsilon: Optional[float] = _f(None, _EPSILON_HELP, low=0, low_open=True)
+    standardize: bool = _f(default_of(TSDLGraph.build, "standardize"),
+                           "standardise features before the graph's L2 distances")
+    head: str = _f(_model_default("head"), "quasimetric head (iqe, mrn) or baseline (mlp, l2)",
+                   choices=tuple(HEADS))
+    latent_dim: int = _f(_model_default("latent_dim"), "latent size", low=2)
+    hidden: int = _f(_model_default("hidden"), "encoder hidden width", low=1)
+    n_layers: int = _f(_model_default("n_layers"), "encoder hidden layers", low=1)
+    component_size: int = _f(_model_default("component_size"), "IQE coordinates per component",
+                             low=1)
+    reduction: str = _f(_model_default("reduction"), "IQE component reduction",
+                        choices=("maxmean", "sum"))
+    pool: int = _f(_model_default("pool"), "candidate pool per query for k-nearest search",
+                   low=1)
+    dknn_test_episodes: int = _f(0, "after training, test DkNN with the learned distance for this "
+                                 "many episodes (0: skip)", low=0)
+    k: int = _f(default_of(DkNN, "k"), "DkNN neighbours (for the DkNN test)", low=1)
+    gamma: float = _f(default_of(DkNN, "gamma"), "DkNN discount (for the DkNN test)", low=0.0,
+                      high_open=1.0)
+    test_seed: int = _f(10_000, "seed of the test episodes", low=0)
+    checkpoint_every: int = _f(500, "steps between resumable checkpoints", low=1)
+    threads: int = _f(0, "torch and numba threads (0: their defaults)", low=0)
+    run_root: str = _f("runs", "folder that receives runs/<env>__quasimetric-<head>__<seed>__<time>/")
+    run_name: Optional[str] = _f(None, "run folder name (needed with resume)")
+    resume: bool = _f(False, "continue the run in run_root/run_name from its last checkpoint")
+    device: str = _f("cpu", "torch device (cpu, cuda)")
+    progress: bool = _f(True, "show progress bars")
+
+    def model_options(self):
+        """The keyword arguments of the job's QuasimetricDistance."""
+        return dict(head=self.head, latent_dim=self.latent_dim, hidden=self.hidden,
+                    n_layers=self.n_layers, component_size=self.component_size,
+                    reduction=self.reduction, pool=self.pool)
