@@ -17,7 +17,8 @@ from tsdl_torch.experiments import (Cell, ExperimentConfig, Table61Config, actio
                                     get_method, plan, register_method, run_sweep, run_table61)
 from tsdl_torch.experiments.backends import execute_cell
 from tsdl_torch.experiments.config import check
-from tsdl_torch.experiments.rl import EpisodeBudget, PermuteActions, make_rl_env
+from tsdl_torch.experiments.rl import PermuteActions, make_rl_env
+from tsdl_torch.experiments.sb3 import EpisodeBudget
 from tsdl_torch.experiments.sweep import choose
 
 
@@ -56,6 +57,7 @@ def counting(tmp_path, *overrides, sleep=0.0):
 
 
 # -- sweeps -------------------------------------------------------------------------------------
+@pytest.mark.slow  # worker processes or training runs in subprocesses
 def test_tiny_sweep_process_pool_writes_csv_figures_and_events(tmp_path):
     cfg = config(tmp_path, "backend=process", "n_workers=2")
     summary = run_sweep(cfg)
@@ -80,6 +82,7 @@ def test_tiny_sweep_process_pool_writes_csv_figures_and_events(tmp_path):
             "train/graph_nodes"} <= set(acc.Tags()["scalars"])
 
 
+@pytest.mark.slow  # worker processes or training runs in subprocesses
 def test_rerun_skips_finished_cells(tmp_path):
     cfg, marker = counting(tmp_path, "backend=process", "n_workers=1")
     assert run_sweep(cfg)["ran"] == 4 and calls(marker) == 4
@@ -117,6 +120,7 @@ t.run_sweep(cfg)
 """
 
 
+@pytest.mark.slow  # worker processes or training runs in subprocesses
 def test_sigkill_midway_loses_only_running_cells(tmp_path):
     script = _KILL_SCRIPT.format(tests=str(Path(__file__).parent), tmp=str(tmp_path))
     proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.DEVNULL,
@@ -146,6 +150,7 @@ def test_sigkill_midway_loses_only_running_cells(tmp_path):
     assert len(list(cells.glob("*.json"))) == 6
 
 
+@pytest.mark.slow  # worker processes or training runs in subprocesses
 def test_ray_backend_runs_a_tiny_sweep(tmp_path):
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
@@ -252,7 +257,7 @@ def test_action_permutations():
 def test_episode_budget_is_exact_and_the_last_rollout_is_trained_on():
     from stable_baselines3 import PPO
     import torch
-    from tsdl_torch.experiments.rl import _final_update
+    from tsdl_torch.experiments.sb3 import final_update as _final_update
 
     venv = make_rl_env("tsdl/CartPole-v0", 1, 0, np.array([1, 0]), False)
     model = PPO("MlpPolicy", venv, n_steps=64, batch_size=32, n_epochs=1, seed=0)
@@ -299,8 +304,11 @@ def test_shipped_experiment_configs_and_thesis_epsilons():
     import yaml
     from tsdl_torch.experiments import THESIS_EPSILON
     root = Path(__file__).parents[1] / "configs"
-    for domain, eps in THESIS_EPSILON.items():
-        assert yaml.safe_load((root / f"{domain}.yaml").read_text())["epsilon"] == eps
+    from tsdl_torch.jobs import DkNNConfig
+    from tsdl_torch.jobs.config import epsilon_for
+    for domain, eps in THESIS_EPSILON.items():  # one table: the YAMLs hold no copy to drift
+        assert "epsilon" not in yaml.safe_load((root / f"{domain}.yaml").read_text())
+        assert epsilon_for(load_config(DkNNConfig, root / f"{domain}.yaml")) == eps
     for path in sorted((root / "experiments").glob("*.yaml")):
         cfg = check(load_config(ExperimentConfig, path))
         assert plan(cfg, cfg.domain)

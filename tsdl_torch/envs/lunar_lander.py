@@ -2,7 +2,12 @@
 
 from __future__ import annotations
 
-from gymnasium.envs.box2d.lunar_lander import LunarLander
+from tsdl_torch._extras import missing
+
+if missing("Box2D"):  # gymnasium's own message points to gymnasium[box2d]; ours to our extra
+    raise ImportError("tsdl/LunarLander-v0 needs Box2D, which is not installed: "
+                      "pip install 'tsdl_torch[box2d]'")
+from gymnasium.envs.box2d.lunar_lander import LunarLander  # noqa: E402
 
 
 class _ZeroDispersion:

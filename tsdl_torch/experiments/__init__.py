@@ -16,7 +16,7 @@ from .methods import (DKNN_PARAMS, GRAPH_PARAMS, METHODS, THESIS_EPSILON, Cell, 
                       get_method, register_distance, register_method)
 from .profiles import PROFILES, SERIES, Override, Profile, Series
 from .report import CLAIMS, write_report
-from .rl import EpisodeBudget, PermuteActions, action_permutation, hyperparameters
+from .rl import PermuteActions, action_permutation, hyperparameters
 from .sweep import ResultStore, plan, run_sweep
 from .table61 import run_table61
 
@@ -25,3 +25,10 @@ __all__ = ["ExperimentConfig", "Table61Config", "ReportConfig", "Cell", "CellLog
            "register_distance", "get_method", "Override", "Profile", "PROFILES", "Series",
            "SERIES", "PermuteActions", "EpisodeBudget", "action_permutation", "hyperparameters",
            "ResultStore", "plan", "run_sweep", "run_table61", "CLAIMS", "write_report"]
+
+
+def __getattr__(name):  # EpisodeBudget needs Stable-Baselines3: imported on first use
+    if name == "EpisodeBudget":
+        from .sb3 import EpisodeBudget
+        return EpisodeBudget
+    raise AttributeError(f"module 'tsdl_torch.experiments' has no attribute {name!r}")

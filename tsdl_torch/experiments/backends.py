@@ -110,7 +110,8 @@ def process_pool(tasks, n_workers=None, ray_address=None):
 
 def ray_backend(tasks, n_workers=None, ray_address=None):
     """Ray tasks of one CPU each; starts a local instance unless one runs or an address is given."""
-    import ray
+    from .._extras import require
+    ray = require("ray", "backend='ray'")
 
     tasks = list(tasks)
     if not tasks:

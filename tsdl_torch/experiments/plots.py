@@ -50,7 +50,8 @@ def curves(rows, labels, y="mean_return", x="n_episodes"):
 
 
 def _figure(path, data, title, xlabel, ylabel, names, logx=False):
-    from matplotlib.figure import Figure
+    from .._extras import require
+    Figure = require("matplotlib.figure", "the experiment figures").Figure
 
     fig = Figure(figsize=(6.4, 4.4), layout="constrained")
     ax = fig.subplots()

@@ -8,7 +8,10 @@ several envs (the zoo setting) a few episodes may end on that same step, and the
 unfinished episodes are interaction too; ``train_episodes`` and ``train_env_steps`` record what was used.
 SB3 drops an interrupted rollout, which would waste up to a whole rollout of the budget, so the
 rollout in progress (including the final step) gets one last policy update
-(:func:`_final_update`, ``final_update=True``).
+(:func:`~tsdl_torch.experiments.sb3.final_update`, ``final_update=True``).
+
+The pieces that need Stable-Baselines3 live in :mod:`.sb3` (the ``[experiments]`` extra), which
+is imported when a PPO or TRPO cell runs, not when the methods are registered.
 
 Hyperparameters (``preset``):
 
@@ -36,7 +39,6 @@ import time
 
 import gymnasium as gym
 import numpy as np
-from stable_baselines3.common.callbacks import BaseCallback
 
 from .methods import register_method, run_test_episodes
 
@@ -124,68 +126,6 @@ class PermuteActions(gym.ActionWrapper):
         return int(self.permutation[int(action)])
 
 
-class EpisodeBudget(BaseCallback):
-    """SB3 callback: stop training at the step on which the n-th episode (of any env) ends."""
-
-    def __init__(self, n_episodes, log=None):
-        super().__init__()
-        self.n_episodes = n_episodes
-        self.log = log
-        self.episodes = 0
-        self.final = None  # the locals of the stopping step, for the final update
-
-    def _on_step(self):
-        dones, infos = self.locals["dones"], self.locals["infos"]
-        for i in np.flatnonzero(dones):
-            self.episodes += 1
-            ep = infos[i].get("episode")  # from Monitor: the unnormalised return
-            if ep is not None and self.log is not None:
-                self.log.scalar("train/episode_return", ep["r"], self.episodes)
-                self.log.scalar("train/episode_length", ep["l"], self.episodes)
-        if self.episodes >= self.n_episodes:
-            self.final = {k: self.locals[k] for k in ("new_obs", "rewards", "dones", "infos",
-                                                      "actions", "values", "log_probs")}
-            return False
-        return True
-
-
-def _final_update(model, final):
-    """Add the stopping step to the interrupted rollout and train the policy on it once.
-
-    This mirrors what SB3's ``collect_rollouts`` does after each step (time-limit bootstrap,
-    buffer add, returns and advantages from the last values) and then calls ``train``.
-    """
-    import torch as th
-    from stable_baselines3.common.utils import obs_as_tensor
-
-    buf = model.rollout_buffer
-    rewards = np.array(final["rewards"], dtype=np.float32)
-    for i, done in enumerate(final["dones"]):
-        info = final["infos"][i]
-        if done and info.get("terminal_observation") is not None and info.get(
-                "TimeLimit.truncated", False):
-            obs = model.policy.obs_to_tensor(info["terminal_observation"])[0]
-            with th.no_grad():
-                rewards[i] += model.gamma * float(model.policy.predict_values(obs)[0])
-    actions = final["actions"]
-    if isinstance(model.action_space, gym.spaces.Discrete):
-        actions = actions.reshape(-1, 1)
-    buf.add(model._last_obs, actions, rewards, model._last_episode_starts, final["values"],
-            final["log_probs"])
-    n = buf.pos
-    if n * buf.n_envs < 2:  # advantages are normalised by their std: two samples at least
-        return False
-    for name in ("observations", "actions", "rewards", "returns", "episode_starts", "values",
-                 "log_probs", "advantages"):
-        setattr(buf, name, getattr(buf, name)[:n])
-    buf.buffer_size, buf.full = n, True
-    with th.no_grad():
-        last = model.policy.predict_values(obs_as_tensor(final["new_obs"], model.device))
-    buf.compute_returns_and_advantage(last_values=last, dones=final["dones"])
-    model.train()
-    return True
-
-
 def make_rl_env(env_id, n_envs, seed, permutation, normalize):
     """The vectorised training env: ``n_envs`` x Monitor(PermuteActions(env))."""
     from stable_baselines3.common.monitor import Monitor
@@ -208,13 +148,16 @@ def make_rl_env(env_id, n_envs, seed, permutation, normalize):
 
 def run_rl(cell, log, *, algo):
     """Train ``algo`` for the cell's episode budget, then test the deterministic policy."""
+    from .._extras import require
+    from .sb3 import EpisodeBudget, final_update
+
     p = cell.params
     hp = hyperparameters(algo, cell.domain, p["preset"], p["hparams"])
     n_envs, normalize = int(hp.pop("n_envs")), bool(hp.pop("normalize"))
     if algo == "ppo":
-        from stable_baselines3 import PPO as Algo
+        Algo = require("stable_baselines3", "the ppo method").PPO
     else:
-        from sb3_contrib import TRPO as Algo
+        Algo = require("sb3_contrib", "the trpo method").TRPO
 
     probe = gym.make(cell.env_id)
     n_actions = int(probe.action_space.n)
@@ -236,7 +179,7 @@ def run_rl(cell, log, *, algo):
     if budget.final is None:
         raise RuntimeError(f"{algo} stopped before its budget of {cell.n_episodes} episodes "
                            f"({budget.episodes} finished in {model.num_timesteps} steps)")
-    final = bool(p["final_update"]) and _final_update(model, budget.final)
+    final = bool(p["final_update"]) and final_update(model, budget.final)
     train_s = time.perf_counter() - t0
     log.scalar("train/env_steps", model.num_timesteps)
 
