@@ -95,7 +95,7 @@ def main():
     print(f"test episodes          {a.test_episodes}: mean return {res['mean']:.1f}, "
           f"{res['seconds_per_episode']:.3f} s per episode of {np.mean(res['steps']):.0f} steps, "
           f"{500 * res['seconds_per_step']:.3f} s per 500 steps")
-    print(f"thesis (Table 6.1)     4074.53 s to learn the distance, 36.70 s per test episode")
+    print("thesis (Table 6.1)     4074.53 s to learn the distance, 36.70 s per test episode")
 
 
 if __name__ == "__main__":

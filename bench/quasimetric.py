@@ -1,6 +1,7 @@
 """Benchmark: the neural quasimetric on Acrobot (100 random episodes, about 50,000 states).
 
     python bench/quasimetric.py [--minutes 10] [--heads iqe mrn mlp l2] [--dknn] [--plot PNG]
+        [--pools 128 256 512 1024] [key=value ...]
 
 1. Fits each head to the exact TSDL distances under the same time budget and prints a table of
    the held-out metrics on both splits (unseen pairs of training states; pairs with states of
@@ -11,6 +12,11 @@
    exhaustive search on sampled queries. With ``--episode-bound`` also DkNN with the learned
    distance capped by the steps along the batch's episodes ("neural_episode_bound",
    ``EpisodeBound``).
+3. With ``--pools``: for the last head fitted, the k-nearest candidate pool size by size: the
+   recall of the exhaustive top 5, the time of one query and DkNN.fit on all samples.
+
+``key=value`` overrides are TrainConfig fields, or the model's (latent_dim, hidden, n_layers,
+component_size, reduction, pool); they may come before or after the options.
 """
 import argparse
 import json
@@ -24,10 +30,9 @@ import numpy as np
 import torch
 
 import tsdl_torch as T
-from tsdl_torch._io import write_json
-from tsdl_torch.config import TrainConfig, make_config
-from tsdl_torch.quasimetric import QuasimetricDistance
-from tsdl_torch.quasimetric.fit import median_rel_error, topk_hits
+from tsdl_torch.distances import EpisodeBound
+from tsdl_torch.quasimetric import (QuasimetricDistance, Trainer, median_rel_error, topk_hits,
+                                    train_config)
 
 METRICS = ["median_rel_error", "spearman", "knn_recall", "knn_recall_exhaustive", "mae"]
 
@@ -38,15 +43,14 @@ def timed(train_kw):
     return {"steps": 10**7, **train_kw}
 
 
-def fit_head(head, tr, gd, minutes, train_kw, model_kw, log):
+def fit_head(head, tr, gd, minutes, train_kw, model_kw):
+    """A time-budgeted fit of one head: (model, its trainer, the last evaluation, seconds)."""
     torch.manual_seed(0)
     model = QuasimetricDistance(tr.state_dim, head=head, **model_kw)
     t0 = time.perf_counter()
-    cfg = make_config(TrainConfig, dict(timed(train_kw), time_limit=60.0 * minutes))
-    model.fit(gd, tr, cfg=cfg, progress=False)
-    secs = time.perf_counter() - t0
-    log.append(dict(head=head, seconds=secs, history=model.fit_history_))
-    return model, model.fit_history_[-1], secs
+    trainer = Trainer(model, gd, tr, train_config(**timed(train_kw), time_limit=60.0 * minutes))
+    trainer.fit()
+    return model, trainer, trainer.history_[-1], time.perf_counter() - t0
 
 
 def checkpoint_mb(model):
@@ -83,15 +87,15 @@ def dknn_compare(env, n_episodes, epsilon, model_kw, train_kw, minutes, seeds, t
         gd = T.GraphDistance(T.TSDLGraph.build(tr, epsilon))
         torch.manual_seed(seed)
         q = QuasimetricDistance(tr.state_dim, **model_kw)
-        q.fit(gd, tr, cfg=make_config(TrainConfig, dict(timed(train_kw), time_limit=60.0 * minutes,
-                                                        seed=seed)), progress=False)
+        q.fit(gd, tr, cfg=train_config(**timed(train_kw), time_limit=60.0 * minutes, seed=seed),
+              progress=False)
         if save_dir:
             Path(save_dir).mkdir(parents=True, exist_ok=True)
             q.save(Path(save_dir) / f"{env.split('/')[-1]}__{seed}.pt")
         out = {"seed": seed}
         dists = [("exact", gd), ("neural", q)]
         if episode_bound:
-            dists.append(("neural_episode_bound", T.EpisodeBound(q, tr)))
+            dists.append(("neural_episode_bound", EpisodeBound(q, tr)))
         for name, dist in dists:
             t0 = time.perf_counter()
             model = T.DkNN(dist, tr, k=5).fit()
@@ -118,6 +122,30 @@ def pool_recalls(model, tr, seed, pools, k=5):
         hits, total = topk_hits(exhaustive, exhaustive >= 0, found)
         out.append(hits / total)
     return out
+
+
+def pool_sweep(model, tr, seed, pools):
+    """For each pool size: the pool's recall of the exhaustive top 5, the time of one query
+    (100 queries, one action's samples as targets) and DkNN.fit on all samples."""
+    targets = tr.observations[tr.actions == 0]
+    queries = tr.observations[np.random.default_rng(seed).choice(len(tr), 100, replace=False)]
+    rows = []
+    for pool, recall in zip(pools, pool_recalls(model, tr, seed, pools)):
+        index = model.index(targets, search="pool", pool=pool)
+        index.query(queries[:1], 5)  # compile and warm up
+        t0 = time.perf_counter()
+        for x in queries:
+            index.query(x[None], 5)
+        row = dict(pool=pool, recall=float(recall),
+                   ms_per_query=1000 * (time.perf_counter() - t0) / len(queries))
+        sized = QuasimetricDistance(**dict(model.config, pool=pool))
+        sized.load_state_dict(model.state_dict())  # the same weights, this pool for DkNN
+        t0 = time.perf_counter()
+        T.DkNN(sized, tr, k=5).fit()
+        row["dknn_fit_seconds"] = time.perf_counter() - t0
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    return rows
 
 
 def plot_curves(results, path):
@@ -147,6 +175,8 @@ def main():
                    help="heads to fit and compare (none: only the --dknn part)")
     p.add_argument("--dknn", action="store_true")
     p.add_argument("--dknn-minutes", type=float, default=5.0)
+    p.add_argument("--dknn-episodes", type=int, nargs=2, default=[100, 200],
+                   metavar=("ACROBOT", "CARTPOLE"), help="random episodes of the --dknn batches")
     p.add_argument("--save-dknn", metavar="DIR", help="save each --dknn model here")
     p.add_argument("--episode-bound", action="store_true",
                    help="--dknn also with the learned distance capped by the batch's own steps")
@@ -160,32 +190,36 @@ def main():
                    help="figure of the held-out error against training time")
     p.add_argument("--replot", metavar="JSON", help="only redraw --plot from a results file")
     p.add_argument("--save", metavar="PT", help="save the last head's fitted model here")
+    p.add_argument("--pools", nargs="*", default=[],
+                   help="pool sizes to sweep on the last head's model (step 3)")
+    p.add_argument("--episodes", type=int, default=100,
+                   help="random Acrobot episodes of the batch the heads are fitted on")
     p.add_argument("train", nargs="*", metavar="key=value", help="TrainConfig overrides")
     a = p.parse_args()
     # argparse hands overrides written after --heads to --heads: give them back
-    a.train += [h for h in a.heads if "=" in h]
+    a.train += [h for h in a.heads + a.pools if "=" in h]
     a.heads = [h for h in a.heads if "=" not in h]
+    a.pools = [int(p) for p in a.pools if "=" not in p]
     if a.replot:
         plot_curves(json.loads(Path(a.replot).read_text()), a.plot)
         return
     warnings.simplefilter("ignore", RuntimeWarning)
-    torch.set_num_threads(a.threads)
+    T.set_threads(a.threads)
     import yaml
     train_kw = {k: yaml.safe_load(v) for k, v in (s.split("=", 1) for s in a.train)}
     model_keys = ("latent_dim", "hidden", "n_layers", "component_size", "reduction", "pool")
     model_kw = {k: train_kw.pop(k) for k in list(train_kw) if k in model_keys}
     results = {"train": train_kw, "model": model_kw, "data_seed": a.data_seed, "heads": {}}
 
-    tr = T.collect("tsdl/Acrobot-v1", 100, a.data_seed)
+    tr = T.collect("tsdl/Acrobot-v1", a.episodes, a.data_seed)
     gd = T.GraphDistance(T.TSDLGraph.build(tr, 0.13))
-    print(f"Acrobot, 100 random episodes (seed {a.data_seed}): {gd.graph.n_nodes} states, "
+    print(f"Acrobot, {a.episodes} random episodes (seed {a.data_seed}): {gd.graph.n_nodes} states, "
           f"{gd.graph.n_edges} edges; "
           f"{a.minutes} min per head, {a.threads} threads")
-    log = []
-    data = None
+    data = model = None
     for head in a.heads:
-        model, last, secs = fit_head(head, tr, gd, a.minutes, train_kw, model_kw, log)
-        data = model.pair_data_
+        model, trainer, last, secs = fit_head(head, tr, gd, a.minutes, train_kw, model_kw)
+        data = trainer.data
         mb = checkpoint_mb(model)
         results["heads"][head] = dict(seconds=secs, steps=last["step"], final=last, checkpoint_mb=mb,
                                       precision=model.fit_precision_,
@@ -217,12 +251,18 @@ def main():
     if a.dknn:
         kw = dict(model_kw)
         results["dknn"] = {
-            "acrobot": dknn_compare("tsdl/Acrobot-v1", 100, 0.13, kw, train_kw, a.dknn_minutes,
-                                    a.seeds, a.test_episodes, a.save_dknn, a.episode_bound),
-            "cartpole": dknn_compare("tsdl/CartPole-v0", 200, 0.25, kw, train_kw, a.dknn_minutes,
-                                     a.seeds, a.test_episodes, a.save_dknn, a.episode_bound)}
-    write_json(a.out, results)
-    print(f"written {a.out}")
+            "acrobot": dknn_compare("tsdl/Acrobot-v1", a.dknn_episodes[0], 0.13, kw, train_kw,
+                                    a.dknn_minutes, a.seeds, a.test_episodes, a.save_dknn,
+                                    a.episode_bound),
+            "cartpole": dknn_compare("tsdl/CartPole-v0", a.dknn_episodes[1], 0.25, kw, train_kw,
+                                     a.dknn_minutes, a.seeds, a.test_episodes, a.save_dknn,
+                                     a.episode_bound)}
+    if a.pools and model is not None:
+        results["pools"] = pool_sweep(model, tr, a.data_seed, a.pools)
+    if a.out:
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).write_text(json.dumps(results, indent=2, default=float) + "\n")
+        print(f"written {a.out}")
     if a.plot:
         plot_curves(results, a.plot)
 

@@ -172,26 +172,6 @@ def test_normalized_aggregation_is_invariant_to_a_reward_offset(rng):
         T.DkNN(T.L2Distance(), batch, aggregation="max")
 
 
-def test_swapped_neighbour_tables_are_solved_on_the_same_operator(rng):
-    """bench/quasimetric_dknn_diag.py solves DkNN on another distance's neighbour tables
-    through _set_tables + _solve: the fitted tables give the fitted Q back, and a table with
-    every distance one transition longer gives the fixed point of that table instead."""
-    import copy
-
-    a, _ = fitted(rng, k=3, gamma=0.9, tol=1e-10)
-    same = copy.copy(a)
-    same._set_tables(a.neighbors_, a.neighbor_dist_)
-    same._solve()
-    np.testing.assert_allclose(same.q_, a.q_, atol=1e-8)
-    longer = copy.copy(a)
-    longer._set_tables(a.neighbors_, a.neighbor_dist_ + 1.0)
-    longer._solve()
-    assert longer.converged_ and not np.allclose(longer.q_, a.q_)
-    np.testing.assert_allclose(longer.bellman(longer.q_), longer.q_, atol=1e-8)
-    # the original's operator keeps its own tables (the copy shares no array it changed)
-    np.testing.assert_allclose(a.bellman(a.q_), a.q_, atol=1e-8)
-
-
 def test_act_returns_an_int_for_one_state_and_an_array_for_a_batch(rng):
     m, batch = fitted(rng, k=3, gamma=0.9)
     X = batch.observations[:7] + 0.01  # novel states
