@@ -128,6 +128,163 @@ class Transitions:
         arrays = {f: arrays[f] for f in _FIELDS}
         return cls(**arrays, n_actions=n_actions, episodes=episodes)
 
+    # The format code lives in tsdl_torch.formats, imported on use: minari (and h5py) load only
+    # when a Minari dataset is read or written.
+
+    @classmethod
+    def from_ogbench(cls, path):
+        """Read an OGBench dataset file (``.npz``).
+
+        The file holds flat arrays ``observations``, ``actions`` and ``terminals`` (other keys,
+        such as ``qpos`` and ``qvel``, are ignored). Each trajectory's rows are consecutive and
+        ``terminals`` is 1 on its last row; that row has no next state, so a trajectory of ``T``
+        rows gives ``T - 1`` transitions (the layout of ``ogbench.utils.load_dataset``).
+
+        OGBench files hold no rewards: ``rewards`` are read as zeros. Trajectory ends are time
+        limits, not terminal states: ``truncated`` is True on each trajectory's last transition
+        and ``terminated`` is False everywhere. ``episodes`` numbers the trajectories from 0.
+        Observations are float64 of the file's values (exact for float32 and uint8 files; more
+        than 2-D arrays are flattened per row). Integer 1-D actions are discrete (``n_actions``
+        is the largest action plus 1); other actions are continuous rows (1-D ones become
+        ``(N, 1)``). Published datasets come with a ``-val.npz`` validation file beside the
+        training one; this reads exactly the file given.
+
+        Parameters
+        ----------
+        path : str or Path
+            The ``.npz`` file.
+
+        Returns
+        -------
+        Transitions
+
+        Raises
+        ------
+        ValueError
+            Naming the file and the key: not an ``.npz``, a missing key, lengths that differ,
+            NaN or inf, ``terminals`` not 0/1 or not 1 on the last row, a one-row trajectory.
+        """
+        from .formats import read_ogbench
+        return read_ogbench(cls, path)
+
+    def to_ogbench(self, path):
+        """Write the batch as an OGBench dataset file (``.npz``), atomically.
+
+        The batch must chain: inside each trajectory (the rows of one ``episodes`` label, which
+        must be consecutive; without labels, the rows up to each ``terminated | truncated``
+        row), every ``next_observations`` row equals the next row's ``observations``. Each
+        trajectory is written as its states plus its final next state, with ``terminals`` 1 on
+        that last row; the last row's action has no transition and is written as zeros.
+        Observations and continuous actions are float64, discrete actions int64, ``terminals``
+        bool. ``numpy`` does not add ``.npz`` to ``path``.
+
+        The layout holds no rewards and no done flags: :meth:`from_ogbench` gives back the same
+        observations, actions, next observations and trajectories (``episodes`` renumbered 0, 1,
+        ... in order), zero rewards, ``terminated`` False and ``truncated`` True exactly on each
+        trajectory's last transition. The file is still written when the batch differs from
+        that (nonzero rewards, terminated flags, other truncated flags), since dropping rewards
+        is the usual reason to convert to a reward-free format; a ``UserWarning`` lists what
+        was dropped.
+
+        Parameters
+        ----------
+        path : str or Path
+            The file to write.
+
+        Returns
+        -------
+        Path
+            ``path``.
+
+        Raises
+        ------
+        ValueError
+            If the batch does not chain (naming the first offending row) or an episode's rows
+            are not consecutive.
+        """
+        from .formats import write_ogbench
+        return write_ogbench(self, path)
+
+    @classmethod
+    def from_minari(cls, dataset, observation_key=None):
+        """Read a Minari dataset.
+
+        Each episode (``T + 1`` observations, ``T`` actions, rewards, terminations and
+        truncations) becomes ``T`` transitions; rewards, ``terminated``, ``truncated`` and
+        ``episodes`` (Minari's episode ids) are kept. A ``Discrete`` action space (starting at
+        0) gives discrete actions with its ``n_actions``; a ``Box`` gives continuous rows.
+        ``Box`` observations are flattened per row to float64.
+
+        Parameters
+        ----------
+        dataset : minari.MinariDataset or str
+            A dataset, or the id of a local one (``"name-v0"`` or ``"namespace/name-v0"``, under
+            ``MINARI_DATASETS_PATH`` or ``~/.minari/datasets``). Nothing is downloaded.
+        observation_key : str or list of str, optional
+            Only for ``Dict`` observation spaces (such as the PointMaze datasets'
+            ``observation`` / ``achieved_goal`` / ``desired_goal``), where it is required: one
+            key, or a list of keys whose rows are concatenated in that order (the sorted keys
+            give ``gymnasium.spaces.flatten``'s order).
+
+        Returns
+        -------
+        Transitions
+
+        Raises
+        ------
+        ValueError
+            If the id is malformed or not local (the message lists the local ids and how to
+            download), if a ``Dict`` observation space has no or a wrong ``observation_key``
+            (naming the keys), or if a space is not supported.
+        """
+        from .formats import read_minari
+        return read_minari(cls, dataset, observation_key)
+
+    def to_minari(self, dataset_id, *, observation_space=None, action_space=None, env=None,
+                  overwrite=False, **metadata):
+        """Write the batch as a local Minari dataset, with ``minari.create_dataset_from_buffers``.
+
+        The batch must chain, as for :meth:`to_ogbench`; each trajectory becomes one episode
+        (ids 0, 1, ... in order) with its rewards, terminations and truncations, so
+        :meth:`from_minari` gives the batch back. The dataset goes under Minari's
+        ``MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``). Arrays are stored in the
+        spaces' dtypes, so the values must fit them exactly; values outside a ``Box``'s bounds
+        warn, as Minari's own collector does.
+
+        Parameters
+        ----------
+        dataset_id : str
+            ``"name-v0"`` or ``"namespace/name-v0"`` (Minari's id form, with the version).
+        observation_space : gymnasium.spaces.Box, optional
+            Of the observations' size; required unless ``env`` is given.
+        action_space : gymnasium.spaces.Discrete or gymnasium.spaces.Box, optional
+            ``Discrete`` for discrete actions, a ``Box`` of ``action_dim`` entries for
+            continuous ones; required unless ``env`` is given.
+        env : gymnasium.Env, str or EnvSpec, optional
+            The environment the data came from: supplies the spaces not given, and is recorded
+            by Minari so that ``dataset.recover_environment()`` works.
+        overwrite : bool, default False
+            Replace an existing dataset of that id (deleted with ``minari.delete_dataset``
+            after every check has passed); otherwise an existing id is refused.
+        **metadata
+            Passed to ``minari.create_dataset_from_buffers`` (``author``, ``description``,
+            ``algorithm_name``, ``code_permalink``, ``eval_env``, ...). ``jpeg_encoding``
+            defaults to False here: Minari's JPEG storage of image spaces is lossy.
+
+        Returns
+        -------
+        minari.MinariDataset
+
+        Raises
+        ------
+        ValueError
+            If the id is malformed or exists (without ``overwrite``), the spaces are missing or
+            do not fit the data, a metadata keyword is unknown, or the batch does not chain.
+        """
+        from .formats import write_minari
+        return write_minari(self, dataset_id, observation_space=observation_space,
+                            action_space=action_space, env=env, overwrite=overwrite, **metadata)
+
 
 # numpy counts complex numbers and time deltas as numbers and would cast them to float64 with a
 # warning at most (dropping the imaginary part, reading seconds as values): refuse them instead.
