@@ -123,6 +123,44 @@ def test_landmark_extension_formula(rng):
         np.testing.assert_allclose(ref[q][i[q]], d[q])
 
 
+@pytest.mark.parametrize("directed", [True, False])
+def test_pairwise_searches_from_the_smaller_side(rng, directed):
+    """With fewer targets than sources, pairwise searches the reversed graph from the targets
+    (and their landmarks, for novel ones): the same distances as the forward searches of the
+    landmark formula, up to the order in which a path's weights are summed."""
+    batch = random_walks(rng, n_walks=25, steps=12)
+    g = T.TSDLGraph.build(batch, 0.12, directed=directed)
+    dist = T.GraphDistance(g, k_landmark=3)
+    D_all = dijkstra(g.adjacency_, directed=True)
+
+    def landmark_ends(P):  # (nodes, offsets) of each row: its node, or its 3 landmarks
+        out = []
+        for p in P:
+            node = g.node_of(p[None])[0]
+            if node >= 0:
+                out.append((np.array([node]), np.zeros(1)))
+                continue
+            d2 = np.linalg.norm(g.states_ - p, axis=1)
+            nn = np.argsort(d2, kind="stable")[:3]
+            out.append((nn, d2[nn] / d2[nn].max()))
+        return out
+
+    X = np.concatenate([g.states_[rng.choice(g.n_nodes, 30)], rng.uniform(-1, 1, (10, 2))])
+    Y = np.concatenate([g.states_[rng.choice(g.n_nodes, 3)], rng.uniform(-1, 1, (2, 2))])
+    for P, Q in ((X, Y), (Y, X)):  # searches from the targets, then from the sources
+        D = dist.pairwise(P, Q)
+        E = np.array([[(ox[:, None] + D_all[np.ix_(lx, ly)] + oy[None, :]).min()
+                       for ly, oy in landmark_ends(Q)] for lx, ox in landmark_ends(P)])
+        assert D.shape == E.shape
+        np.testing.assert_array_equal(np.isinf(D), np.isinf(E))
+        fin = np.isfinite(E)
+        np.testing.assert_allclose(D[fin], E[fin], rtol=1e-12, atol=1e-12)
+    # duplicates of one observed state share one search and answer alike
+    rep = np.repeat(g.states_[:2], 20, axis=0)
+    np.testing.assert_array_equal(dist.pairwise(rep, g.states_[:3]),
+                                  np.repeat(dist.pairwise(g.states_[:2], g.states_[:3]), 20, 0))
+
+
 def test_pairwise_observed_is_exact_and_zero_on_the_diagonal(rng):
     batch = random_walks(rng, n_walks=10, steps=10)
     g = T.TSDLGraph.build(batch, 0.12)

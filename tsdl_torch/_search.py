@@ -174,3 +174,79 @@ def merge_landmarks(rows, offsets, table_d, table_i, k):
                 if f == k:
                     break
     return out_d, out_i
+
+
+@njit
+def _rows_from(indptr, indices, weights, s_nodes, s_off, col_of, n_cols, dist, done, touched,
+               hd, hn, out):
+    """One Dijkstra from several start nodes with their start distances; stops once every
+    column node is settled. Writes the distances of the columns into ``out`` (inf elsewhere)
+    and returns the heaps."""
+    n_touched = 0
+    size = 0
+    for j in range(s_nodes.shape[0]):
+        u = s_nodes[j]
+        if s_off[j] < dist[u]:
+            if dist[u] == np.inf:
+                touched[n_touched] = u
+                n_touched += 1
+            dist[u] = s_off[j]
+            hd, hn, size = _push(hd, hn, size, s_off[j], u)
+    for c in range(out.shape[0]):
+        out[c] = np.inf
+    left = n_cols
+    while size > 0 and left > 0:
+        d, u, size = _pop(hd, hn, size)
+        if done[u]:
+            continue
+        done[u] = True
+        if col_of[u] >= 0:
+            out[col_of[u]] = d
+            left -= 1
+            if left == 0:
+                break
+        for e in range(indptr[u], indptr[u + 1]):
+            v = indices[e]
+            nd = d + weights[e]
+            if nd < dist[v]:
+                if dist[v] == np.inf:
+                    touched[n_touched] = v
+                    n_touched += 1
+                dist[v] = nd
+                hd, hn, size = _push(hd, hn, size, nd, v)
+    for j in range(n_touched):
+        dist[touched[j]] = np.inf
+        done[touched[j]] = False
+    return hd, hn
+
+
+@njit(parallel=True, cache=True)
+def multi_source_rows(indptr, indices, weights, start_ptr, start_nodes, start_off, cols,
+                      n_chunks):
+    """Shortest-path distances to the nodes ``cols`` from each query's start set.
+
+    Query q starts at the nodes ``start_nodes[start_ptr[q]:start_ptr[q + 1]]`` with the start
+    distances ``start_off[...]``, so its row is ``min_j (off_j + d(node_j, col))``: the landmark
+    extension of a novel state in one search (an observed state is one start node at 0). On
+    the reversed graph the rows are distances *to* the start set. ``cols`` must be distinct
+    nodes; a search stops once all of them are settled. Returns ``(n_queries, len(cols))``.
+    """
+    n = indptr.shape[0] - 1
+    m = start_ptr.shape[0] - 1
+    n_cols = cols.shape[0]
+    col_of = np.full(n, -1, np.int64)
+    for c in range(n_cols):
+        col_of[cols[c]] = c
+    out = np.empty((m, n_cols), np.float64)
+    n_chunks = max(1, min(m, n_chunks))
+    for c in prange(n_chunks):
+        dist = np.full(n, np.inf)
+        done = np.zeros(n, np.bool_)
+        touched = np.empty(n, np.int64)
+        hd = np.empty(64, np.float64)
+        hn = np.empty(64, np.int64)
+        for q in range(c * m // n_chunks, (c + 1) * m // n_chunks):
+            lo, hi = start_ptr[q], start_ptr[q + 1]
+            hd, hn = _rows_from(indptr, indices, weights, start_nodes[lo:hi], start_off[lo:hi],
+                                col_of, n_cols, dist, done, touched, hd, hn, out[q])
+    return out

@@ -21,7 +21,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 from ._checks import check_scalar, check_states
-from ._search import bounded_knn, merge_landmarks
+from ._search import bounded_knn, merge_landmarks, multi_source_rows
 from .checkpoint import arrays, load_object, register, save_object, tensors
 from .graph import TSDLGraph, _row_keys
 
@@ -229,33 +229,74 @@ class GraphDistance(_Saveable, Distance):
         return nodes, lm, off
 
     def pairwise(self, X, Y):
+        """Directed distances from each row of X to each row of Y.
+
+        One search per row of the smaller side: forward searches from the rows of X, or, when
+        Y has fewer rows, searches of the reversed graph from the rows of Y (the distances *to*
+        them). A novel row starts its search at its landmarks with their offsets, so it costs
+        one search too. Each search stops once it has settled every node the other side needs.
+
+        Shape:
+            X: ``(n, d)``, Y: ``(m, d)`` -> ``(n, m)``. Unreachable pairs are ``inf``.
+        """
         X, Y = self._states(X, "X"), self._states(Y, "Y")
-        g = self.graph
-        xn, yn = g.node_of(X), g.node_of(Y)
-        xnov, ynov = xn < 0, yn < 0
-        xl, xo = self.landmarks(X[xnov])
-        yl, yo = self.landmarks(Y[ynov])
-        rows = np.unique(np.concatenate([xn[~xnov], xl.ravel()]))
-        cols = np.unique(np.concatenate([yn[~ynov], yl.ravel()]))
-        R = np.empty((len(rows), len(cols)))
-        for s in range(0, len(rows), 256):  # chunks bound the dense rows scipy writes
-            R[s:s + 256] = dijkstra(g.adjacency_, directed=True, indices=rows[s:s + 256])[:, cols]
-        rpos = lambda nodes: np.searchsorted(rows, nodes)
-        cpos = lambda nodes: np.searchsorted(cols, nodes)
-        DX = np.empty((len(X), len(cols)))
-        DX[~xnov] = R[rpos(xn[~xnov])]
-        if xnov.any():
-            DX[xnov] = (xo[:, :, None] + R[rpos(xl)]).min(axis=1)
-        D = np.empty((len(X), len(Y)))
-        D[:, ~ynov] = DX[:, cpos(yn[~ynov])]
-        if ynov.any():
-            D[:, ynov] = (DX[:, cpos(yl)] + yo[None]).min(axis=2)
-            if xnov.any():  # a novel state is at distance 0 from itself
-                same = _row_keys(X[xnov])[:, None] == _row_keys(Y[ynov])[None, :]
-                sub = D[np.ix_(xnov, ynov)]
-                sub[same] = 0.0
-                D[np.ix_(xnov, ynov)] = sub
+        (xs, xrow, xnovel), (ys, yrow, ynovel) = self._ends(X), self._ends(Y)
+        if len(xs[0]) <= len(ys[0]):  # as many searches as the smaller side has distinct ends
+            D = self._rows(self._csr, xs, ys)
+        else:
+            D = self._rows(self._csr_reversed(), ys, xs).T
+        D = D[np.ix_(xrow, yrow)]
+        if xnovel.any() and ynovel.any():  # a novel state is 0 from itself
+            xi, yi = np.flatnonzero(xnovel), np.flatnonzero(ynovel)
+            same = _row_keys(X[xi])[:, None] == _row_keys(Y[yi])[None, :]
+            r, c = np.nonzero(same)
+            D[xi[r], yi[c]] = 0.0
         return D
+
+    def _ends(self, X):
+        """The distinct ends of the rows of X for a search: ``(start_ptr, start_nodes,
+        start_off, counts)`` in the CSR layout the kernel reads (an observed node once, at 0;
+        each novel row as its landmarks with their offsets), the end of each row, and which
+        rows are novel."""
+        nodes = self.graph.node_of(X)
+        novel = nodes < 0
+        lm, off = self.landmarks(X[novel])
+        observed, obs_end = np.unique(nodes[~novel], return_inverse=True)
+        n_obs, n_nov, L = len(observed), int(novel.sum()), lm.shape[1]
+        row_end = np.empty(len(X), np.int64)
+        row_end[~novel] = obs_end.reshape(-1)
+        row_end[novel] = n_obs + np.arange(n_nov)
+        counts = np.r_[np.ones(n_obs, np.int64), np.full(n_nov, L, np.int64)]
+        ptr = np.zeros(n_obs + n_nov + 1, np.int64)
+        np.cumsum(counts, out=ptr[1:])
+        start = np.concatenate([observed, lm.reshape(-1)]).astype(np.int64)
+        start_off = np.concatenate([np.zeros(n_obs), off.reshape(-1)])
+        return (ptr, start, start_off, counts), row_end, novel
+
+    def _rows(self, csr, src, dst):
+        """``(source ends, destination ends)``: from each source end (a start set) to each
+        destination end (its node, or the min over its landmarks of distance plus offset);
+        ``csr`` the graph, or the reversed graph with the two sides swapped."""
+        s_ptr, s_nodes, s_off, _ = src
+        d_ptr, d_nodes, d_off, d_counts = dst
+        cols, inv = np.unique(d_nodes, return_inverse=True)
+        R = multi_source_rows(*csr, s_ptr, s_nodes, s_off, cols,
+                              4 * numba.get_num_threads())
+        if not len(d_counts):
+            return R[:, :0]
+        C = R[:, inv.reshape(-1)]
+        if (d_counts == 1).all():  # observed ends only: the node's own column
+            return C
+        # the min over each end's landmarks of the distance plus the offset
+        return np.minimum.reduceat(C + d_off[None, :], d_ptr[:-1], axis=1)
+
+    def _csr_reversed(self):
+        if getattr(self, "_csr_T", None) is None:
+            t = self.graph.adjacency_.T.tocsr()
+            t.sort_indices()
+            self._csr_T = (t.indptr.astype(np.int64), t.indices.astype(np.int64),
+                           t.data.astype(np.float64))
+        return self._csr_T
 
     def index(self, targets):
         return _GraphIndex(self, self._states(targets, "targets"))
