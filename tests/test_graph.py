@@ -136,3 +136,29 @@ def test_the_zero_length_guard_is_proportional_weightings_only():
     assert binary.adjacency_[zero, half] == 1.0  # Algorithm 1 with binary weights
     assert prop.adjacency_[zero].nnz == 0  # the proportional weight would divide by 0
     assert prop.adjacency_[half].nnz > 0 and binary.adjacency_[half].nnz > 0
+
+
+def test_l2_weighting_undirected_is_the_isomap_geodesic():
+    """weighting='l2', directed=False: every edge (transition or epsilon) weighs its length and
+    goes both ways: shortest paths are Isomap's geodesic over the neighbourhood graph (whose
+    epsilon-edges, as in Algorithm 1, start at the states that start a transition)."""
+    from scipy.sparse.csgraph import shortest_path
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(0, 1, (40, 2))
+    nxt = obs + rng.normal(0, 0.05, (40, 2))
+    batch = make_batch(obs, np.zeros(40, int), nxt)
+    g = T.TSDLGraph.build(batch, 0.2, weighting="l2", directed=False)
+    S = g.states_
+    D2 = cdist(S, S)
+    u, v = g.node_of(obs), g.node_of(nxt)
+    starts = np.zeros(len(S), bool)
+    starts[u] = True
+    near = (D2 <= 0.2) & (starts[:, None] | starts[None, :])
+    W = np.where(near, D2, np.inf)  # epsilon-neighbours ...
+    W[u, v] = W[v, u] = D2[u, v]  # ... and the transitions, both ways
+    np.fill_diagonal(W, 0)
+    ref = shortest_path(np.where(np.isfinite(W), W, 0), directed=False)
+    ref[~np.isfinite(shortest_path(np.where(np.isfinite(W), 1.0, 0), directed=False))] = np.inf
+    D = T.GraphDistance(g).pairwise(S, S)
+    np.testing.assert_allclose(D, ref, rtol=1e-12)
+    np.testing.assert_allclose(D, D.T, rtol=1e-12)

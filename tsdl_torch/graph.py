@@ -12,7 +12,7 @@ from ._checks import check_choice, check_scalar, check_states
 from .checkpoint import arrays, load_object, register, save_object, tensors
 from .data import Transitions
 
-WEIGHTINGS = ("proportional", "binary")
+WEIGHTINGS = ("proportional", "binary", "l2")
 
 
 @register("TSDLGraph")
@@ -73,10 +73,12 @@ class TSDLGraph:
         transitions : Transitions
         epsilon : float > 0
             Radius of the L2 neighbourhood (``<=``) that receives epsilon-edges.
-        weighting : {"proportional", "binary"}
+        weighting : {"proportional", "binary", "l2"}
             "proportional": a transition edge s -> s' weighs 1; an epsilon-edge s -> s'' weighs
             ``d2(s, s'') / d2(s, s')``, minimised over the transitions leaving s (that is, divided
-            by the longest of them). "binary": every edge weighs 1.
+            by the longest of them). "binary": every edge weighs 1. "l2" (a baseline, not
+            TSDL): every edge weighs its L2 length, as in Isomap's neighbourhood graph; with
+            ``directed=False`` the distance is Isomap's undirected geodesic, in state units.
         directed : bool
             ``False`` adds every edge in both directions, keeping the smaller weight.
         standardize : bool
@@ -127,12 +129,13 @@ class TSDLGraph:
             starts[src] = True
             keep = starts[e_u]
             e_u, e_v = e_u[keep], e_v[keep]
-            e_w = np.ones(len(e_u))
+            e_w = np.ones(len(e_u)) if weighting == "binary" else _norms(z[e_u] - z[e_v])
 
         # Transition edges first so that, among duplicates, they win over epsilon-edges.
         u = np.concatenate([t_u, e_u])
         v = np.concatenate([t_v, e_v])
-        w = np.concatenate([np.ones(len(t_u)), e_w])
+        t_w = _norms(z[t_u] - z[t_v]) if weighting == "l2" else np.ones(len(t_u))
+        w = np.concatenate([t_w, e_w])
         rank = np.concatenate([np.zeros(len(t_u), np.int8), np.ones(len(e_u), np.int8)])
         u, v, w = _dedupe(u, v, w, rank)
         if not directed:
