@@ -272,3 +272,36 @@ def test_noiseless_oracle_is_never_faster():
         assert (steps >= truth - 0.5).all()
         assert steps[-1] <= 1.5 * truth[-1]
     env.close()
+
+
+def test_crosses_wall_free_mask_and_sample_free():
+    env = "pointmaze-medium-v0"
+    lay = mazes.maze_layout(env)
+    X = mazes.sample_free(env, 300, 0)
+    assert X.shape == (300, 2) and mazes.free_mask(env, X).all()
+    assert not np.array_equal(X, mazes.sample_free(env, 300, 1))
+    np.testing.assert_array_equal(X, mazes.sample_free(env, 300, 0))
+    # positions on a wall cell's centre, and off the maze, are not free
+    wall = lay.cell_to_xy(np.argwhere(lay.maze_map == 1)[:5])
+    assert not mazes.free_mask(env, wall).any()
+    assert not mazes.free_mask(env, [[-100.0, 0.0]]).any()
+    # two cells of one open corridor see each other; a wall between two points is crossed
+    C = mazes.crosses_wall(env, X, X)
+    assert C.shape == (300, 300) and not C.diagonal().any() and (C == C.T).all()
+    T_ = mazes.shortest_steps(env, X, X)
+    L = np.abs(X[:, None] - X[None]).max(-1) / mazes.STEP_SIZE
+    # never shorter than the straight line, and through a wall mostly longer (in L-infinity a
+    # detour along the shorter axis can cost nothing)
+    assert np.all(T_ >= L - 1e-9)
+    assert (T_[C] > L[C] + 1).mean() > 0.5 > (T_[~C] > L[~C] + 1).mean()
+    assert C.any() and (~C).any()
+
+
+def test_recipes_and_names():
+    assert mazes.dataset_name("pointmaze-giant-v0", "stitch") == "pointmaze-giant-stitch-v0"
+    assert mazes.recipe("pointmaze-giant-v0", "navigate") == (500, 2001)
+    assert mazes.recipe("pointmaze-large-v0", "navigate") == (1000, 1001)
+    assert mazes.recipe("pointmaze-large-v0", "stitch") == (5000, 201)
+    assert set(mazes.EPSILON) == set(mazes.ENV_NAMES)
+    with pytest.raises(ValueError, match="pointmaze-medium-v0"):
+        mazes.dataset_name("pointmaze-huge-v0", "navigate")

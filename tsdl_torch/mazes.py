@@ -38,8 +38,10 @@ from numba import get_num_threads, njit, prange
 from ._checks import check_choice, check_scalar, check_states
 from .data import Transitions
 
-__all__ = ["ENV_NAMES", "DATASET_TYPES", "STEP_SIZE", "CLEARANCE", "SNAP_TOLERANCE", "MazeLayout",
-           "maze_layout", "task_goals", "oracle_subgoal", "collect_dataset", "shortest_steps"]
+__all__ = ["ENV_NAMES", "DATASET_TYPES", "STEP_SIZE", "CLEARANCE", "SNAP_TOLERANCE", "RECIPES",
+           "EPSILON", "MazeLayout", "maze_layout", "task_goals", "oracle_subgoal",
+           "collect_dataset", "dataset_name", "recipe", "shortest_steps", "crosses_wall",
+           "sample_free", "free_mask"]
 
 ENV_NAMES = ("pointmaze-medium-v0", "pointmaze-large-v0", "pointmaze-giant-v0",
              "pointmaze-teleport-v0")
@@ -761,3 +763,103 @@ def shortest_steps(env_name, X, Y):
     geo = _geometry(_check_env_name(env_name))
     X, Y = geo.check(X, "X"), geo.check(Y, "Y")
     return geo.distances(X, Y) / STEP_SIZE
+
+
+#: OGBench's recipe of each published dataset: ``(n_episodes, episode_steps)`` by dataset type
+#: (giant navigate: 500 episodes of 2001 steps), about 1M transitions each.
+RECIPES = {"navigate": (1000, 1001), "stitch": (5000, 201)}
+_GIANT_NAVIGATE = (500, 2001)
+
+#: The recommended epsilon of each maze, in raw xy units, for the 1M-transition datasets of
+#: either type (the sweep against the truth that chose it: docs/datasets.md).
+EPSILON = {"pointmaze-medium-v0": 0.05, "pointmaze-large-v0": 0.05,
+           "pointmaze-giant-v0": 0.05, "pointmaze-teleport-v0": 0.05}
+
+
+def dataset_name(env_name, dataset_type):
+    """OGBench's name of a dataset: ``pointmaze-medium-v0``, ``navigate`` ->
+    ``pointmaze-medium-navigate-v0``."""
+    _check_env_name(env_name)
+    check_choice(dataset_type, "dataset_type", DATASET_TYPES)
+    return env_name.replace("-v0", f"-{dataset_type}-v0")
+
+
+def recipe(env_name, dataset_type):
+    """``(n_episodes, episode_steps)`` of OGBench's published dataset."""
+    if dataset_type == "navigate" and "giant" in _check_env_name(env_name):
+        return _GIANT_NAVIGATE
+    return RECIPES[check_choice(dataset_type, "dataset_type", DATASET_TYPES)]
+
+
+@njit(parallel=True, cache=True)
+def _crosses(X, Y, wall, x0, y0, unit, lim_a, lim_b):
+    out = np.empty((X.shape[0], Y.shape[0]), np.bool_)
+    for i in prange(X.shape[0]):
+        for j in range(Y.shape[0]):
+            out[i, j] = _blocked(X[i, 0], X[i, 1], Y[j, 0], Y[j, 1], wall, x0, y0, unit, 0.0,
+                                 lim_a, lim_b)
+    return out
+
+
+def crosses_wall(env_name, X, Y):
+    """Whether the straight segment from each position in ``X`` to each in ``Y`` passes
+    through a wall cell (the bare walls, without the body's clearance): the pairs where L2
+    cuts through a wall.
+
+    Shape:
+        X: (n, 2), Y: (m, 2) -> bool (n, m)
+    """
+    geo = _geometry(_check_env_name(env_name))
+    X, Y = check_states(X, "X", dim=2), check_states(Y, "Y", dim=2)
+    a = 0.5 * geo.unit
+    return _crosses(X, Y, geo.wall, geo.x0, geo.y0, geo.unit, a - _EPS, 2 * a - _EPS)
+
+
+def sample_free(env_name, n, rng):
+    """``n`` positions drawn uniformly over the space the point can occupy (the free cells
+    less the clearance band along the walls). ``rng``: a numpy Generator or a seed.
+
+    Shape:
+        -> (n, 2)
+    """
+    geo = _geometry(_check_env_name(env_name))
+    check_scalar(n, "n", numbers.Integral, low=0)
+    rng = np.random.default_rng(rng)
+    lay = geo.layout
+    out = np.empty((0, 2))
+    while len(out) < n:  # uniform over the free cells, then reject the clearance band
+        cells = lay.free_cells[rng.integers(len(lay.free_cells), size=2 * (n - len(out)) + 16)]
+        xy = lay.cell_to_xy(cells) + rng.uniform(-0.5, 0.5, (len(cells), 2)) * lay.maze_unit
+        depth = _depths(xy, geo)
+        out = np.concatenate([out, xy[depth < 0]])
+    return out[:n]
+
+
+@njit(parallel=True, cache=True)
+def _depths_kernel(P, wall, x0, y0, unit, lim_a, lim_b):
+    out = np.empty(P.shape[0])
+    for i in prange(P.shape[0]):
+        out[i] = _penetration(P[i, 0], P[i, 1], wall, x0, y0, unit, lim_a, lim_b)[0]
+    return out
+
+
+def _depths(P, geo):
+    return _depths_kernel(np.ascontiguousarray(P, np.float64), geo.wall, geo.x0, geo.y0,
+                          geo.unit, *geo.lim)
+
+
+def free_mask(env_name, X):
+    """Whether each position is one the point can occupy (inside the maze, outside the walls
+    and their clearance band).
+
+    Shape:
+        X: (n, 2) -> bool (n,)
+    """
+    geo = _geometry(_check_env_name(env_name))
+    X = check_states(X, "X", dim=2)
+    lay = geo.layout
+    cells = lay.xy_to_cell(X)
+    h, w = lay.maze_map.shape
+    inside = (cells[:, 0] >= 0) & (cells[:, 0] < h) & (cells[:, 1] >= 0) & (cells[:, 1] < w)
+    return inside & (_depths(np.where(inside[:, None], X, 0.0), geo) < 0)
+

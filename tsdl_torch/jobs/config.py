@@ -116,3 +116,59 @@ class QuasimetricJobConfig(TrainConfig):
         return dict(head=self.head, latent_dim=self.latent_dim, hidden=self.hidden,
                     n_layers=self.n_layers, component_size=self.component_size,
                     reduction=self.reduction, pool=self.pool)
+
+
+@dataclass
+class MazeJobConfig(QuasimetricJobConfig):
+    """The PointMaze job: an OGBench dataset -> exact graph and neural quasimetric -> every
+    distance against the true steps (tsdl_torch.jobs.mazes).
+
+    The training keys are TrainConfig's and the model keys QuasimetricDistance's, as in the
+    quasimetric job; the keys marked "override" change their default for 1M-state graphs."""
+
+    env: str = _f("pointmaze-medium-v0", "OGBench PointMaze id", choices=(
+        "pointmaze-medium-v0", "pointmaze-large-v0", "pointmaze-giant-v0",
+        "pointmaze-teleport-v0"))
+    dataset_type: str = _f("navigate", "OGBench's recipe: navigate or stitch",
+                           choices=("navigate", "stitch"))
+    n_episodes: Optional[int] = _f(None, "episodes (default: OGBench's recipe: navigate 1000, "
+                                   "giant 500, stitch 5000)", low=1)
+    episode_steps: Optional[int] = _f(None, "steps per episode (default: the recipe's: 1001, "
+                                      "giant navigate 2001, stitch 201)", low=2)
+    noise: float = _f(0.5, "std of the oracle's Gaussian action noise", low=0)
+    seed: int = _f(0, "seed of the dataset, the network and the pair sampling", low=0)
+    data_dir: Optional[str] = _f(None, "folder of the datasets (default: $TSDL_DATA_DIR, else "
+                                 "./data)")
+    chunk_episodes: int = _f(50, "episodes per resumable chunk of the dataset", low=1)
+    epsilon: Optional[float] = _f(None, "radius of the epsilon-neighbourhoods in raw xy units "
+                                  "(default: tsdl_torch.mazes.EPSILON of the maze)", low=0,
+                                  low_open=True)
+    k_landmark: int = _f(default_of(GraphDistance, "k_landmark"),
+                         "L2-nearest nodes of a novel position (landmark extension)", low=1)
+    stages: list = _f(("data", "graph", "neural", "evaluate"), "stages to run: data alone "
+                      "makes the dataset; graph, neural and evaluate build on it",
+                      choices=("data", "graph", "neural", "evaluate"))
+    pair_sources: int = _f(100, "sources of the dataset and novel pair sets", low=1)
+    pair_targets: int = _f(1000, "targets of every pair set", low=1)
+    pair_seed: int = _f(1, "seed of the pair sets", low=0)
+    subsample: float = _f(0.1, "fraction of episodes the generalisation repeat fits on (0: "
+                          "skip)", low=0, high=1)
+    subsample_time_limit: float = _f(600.0, "seconds of the subsample's neural fit", low=0,
+                                     low_open=True)
+    field_task: int = _f(1, "task whose goal the distance-field image shows", low=1, high=5)
+    results_root: str = _f("results/pointmaze", "folder of the result files and images")
+    # overrides of the trainer's defaults for a million states: a Dijkstra row costs about a
+    # second there, so fewer rows in the pool and in the evaluation splits, refreshed less often
+    time_limit: Optional[float] = _f(1800.0, "override: seconds of the neural fit (30 min)",
+                                     low=0, low_open=True)
+    steps: int = _f(1_000_000, "override: step cap (the time limit ends the fit first)", low=1)
+    source_pool: int = _f(64, "override: Dijkstra rows kept for global pairs", low=1)
+    refresh_every: int = _f(200, "override: steps between partial refreshes of the pool", low=1)
+    refresh_count: int = _f(8, "override: pool rows replaced at each refresh", low=1)
+    eval_every: int = _f(2000, "override: steps between held-out evaluations", low=1)
+    eval_sources: int = _f(50, "override: sources of each held-out split of the fit", low=1)
+    threads: int = _f(2, "override: torch and numba threads", low=0)
+    dknn_test_episodes: int = _f(0, "unused here (DkNN needs discrete actions)", low=0)
+    run_name: Optional[str] = _f(None, "run folder name (default: <dataset>__mazes__<seed>, "
+                                 "so that running the job again resumes it)")
+

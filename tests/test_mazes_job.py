@@ -1,0 +1,58 @@
+"""The PointMaze job end to end on a tiny dataset: stages, resumption, outputs."""
+import json
+
+import numpy as np
+import pytest
+
+import tsdl_torch as T
+from train import mazes as job
+
+TINY = ["env=pointmaze-medium-v0", "dataset_type=navigate", "n_episodes=6",
+        "episode_steps=120", "chunk_episodes=4", "epsilon=0.1", "steps=30", "eval_every=15",
+        "time_limit=60", "subsample_time_limit=30", "subsample=0.5", "pair_sources=4",
+        "pair_targets=40", "latent_dim=16", "hidden=16", "local_pairs=64",
+        "candidate_pairs=64", "global_sources=4", "global_dests=32", "source_pool=8",
+        "eval_sources=5", "eval_dests=16", "threads=1", "progress=false"]
+
+
+@pytest.mark.slow  # collects, builds, fits two networks and evaluates
+def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
+    monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
+    args = TINY + [f"run_root={tmp_path / 'runs'}", f"results_root={tmp_path / 'results'}"]
+    assert job.main(args + ["stages=[data]"]) == 0
+    name = "pointmaze-medium-navigate-v0"
+    data = tmp_path / "data"
+    train, val = data / f"{name}.npz", data / f"{name}-val.npz"
+    assert train.exists() and val.exists()
+    tr = T.Transitions.from_ogbench(train)
+    assert tr.n_episodes == 6 and tr.action_dim == 2 and len(T.Transitions.from_ogbench(val))
+    assert job.main(args) == 0
+    run = tmp_path / "runs" / f"{name}__mazes__0"
+    m = json.loads((tmp_path / "results" / f"{name}.json").read_text())
+    for fit in ("full", "subsample"):
+        for set_name in ("dataset", "novel", "tasks"):
+            splits = m[fit][set_name]
+            assert set(splits) == {"all", "near", "far", "wall", "open"}
+            assert set(splits["all"]) == {"exact", "neural", "isomap", "l2"}
+            for rec in splits["all"].values():
+                assert -1 <= rec["spearman"] <= 1 and rec["scale"] > 0
+    assert m["subsample_transitions"] < len(tr)
+    for stage in ("data", "graph", "neural", "sub_graph", "sub_neural", "exact_dataset"):
+        assert m["stages"][stage]["seconds"] >= 0 and m["stages"][stage]["peak_gb"] > 0
+    assert (tmp_path / "results" / f"{name}_field.png").exists()
+    # what the goal-reaching job reuses
+    assert isinstance(T.load(run / "graph.pt"), T.GraphDistance)
+    assert isinstance(T.load(run / "model.pt"), T.QuasimetricDistance)
+    assert not (run / "checkpoint.pt").exists()
+    # a second run reuses graph and network instead of refitting them
+    before = (run / "model.pt").stat().st_mtime_ns, (run / "graph.pt").stat().st_mtime_ns
+    assert job.main(args) == 0
+    assert ((run / "model.pt").stat().st_mtime_ns, (run / "graph.pt").stat().st_mtime_ns) == before
+    m2 = json.loads((tmp_path / "results" / f"{name}.json").read_text())
+    np.testing.assert_equal(m2["full"], m["full"])  # the same pairs, the same distances
+
+
+def test_maze_job_rejects_unknown_mazes(capsys):
+    with pytest.raises(SystemExit):
+        job.main(["env=pointmaze-huge-v0"])
+    assert "pointmaze-medium-v0" in capsys.readouterr().err

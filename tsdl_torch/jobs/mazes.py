@@ -1,0 +1,364 @@
+"""The PointMaze job: an OGBench dataset -> the exact graph and the neural quasimetric ->
+every distance measured against the true steps.
+
+Stages (``stages=``), each resumable: a finished stage's output is reused by the next run.
+
+* ``data``: the dataset by OGBench's protocol (:func:`tsdl_torch.mazes.collect_dataset`), made
+  in seeded chunks of episodes under ``<data_dir>/<dataset>/`` and written in OGBench's layout
+  as ``<data_dir>/<dataset>.npz`` with its ``-val.npz`` (a tenth more episodes, other seeds).
+* ``graph``: the TSDL graph (Algorithm 1, ``epsilon`` in raw xy units) -> ``graph.pt``.
+* ``neural``: a QuasimetricDistance fitted to it (resumable, ``checkpoint.pt``) -> ``model.pt``.
+* ``evaluate``: exact, neural, L2 and an Isomap-style undirected geodesic against
+  :func:`~tsdl_torch.mazes.shortest_steps` on three pair sets (dataset states, novel positions
+  uniform over free space, OGBench's task starts and goals to many positions), split near / far
+  and through a wall / not; then the same for graph and network fitted on a ``subsample`` of the
+  episodes; and the distance field from one task goal as an image.
+
+Every stage's seconds and peak memory go to ``metrics.json``, TensorBoard and
+``results/pointmaze/<dataset>.json``.
+"""
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .._io import write_json
+from .._threads import set_threads
+from ..checkpoint import load
+from ..config import config_dict, subconfig
+from ..data import Transitions
+from ..distances import GraphDistance, L2Distance
+from ..graph import TSDLGraph
+from ..quasimetric import QuasimetricDistance, TrainConfig
+from .config import MazeJobConfig
+from .quasimetric import fit_in_run
+from .runlog import Run
+
+STAGES = ("data", "graph", "neural", "evaluate")
+#: A pair is near when its true distance is at most two cells (in steps).
+NEAR_CELLS = 2
+
+
+def data_dir(cfg):
+    """``cfg.data_dir``, else ``$TSDL_DATA_DIR``, else ``./data``."""
+    return Path(cfg.data_dir or os.environ.get("TSDL_DATA_DIR") or "data")
+
+
+# -- stage bookkeeping -----------------------------------------------------------------------
+def _peak_rss_reset():
+    """Reset the kernel's peak-RSS mark of this process (Linux); False where it cannot."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+        return True
+    except OSError:
+        return False
+
+
+def _peak_rss_gb():
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 2**20
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
+class Stages:
+    """Seconds and peak memory of each stage, into the run's metrics and TensorBoard."""
+
+    def __init__(self, run):
+        self.run = run
+        self.times = run.metrics.setdefault("stages", {})
+
+    @contextlib.contextmanager
+    def __call__(self, name):
+        exact = _peak_rss_reset()
+        t0 = time.perf_counter()
+        yield
+        rec = dict(seconds=time.perf_counter() - t0, peak_gb=_peak_rss_gb(),
+                   peak_is_stage=exact)
+        self.times[name] = rec
+        self.run.scalar(f"stage/{name}_seconds", rec["seconds"])
+        self.run.scalar(f"stage/{name}_peak_gb", rec["peak_gb"])
+        print(f"[{name}] {rec['seconds']:.1f} s, peak {rec['peak_gb']:.2f} GB", flush=True)
+
+
+# -- data --------------------------------------------------------------------------------------
+def dataset_files(cfg):
+    from .. import mazes
+    name = mazes.dataset_name(cfg.env, cfg.dataset_type)
+    root = data_dir(cfg)
+    return name, root / f"{name}.npz", root / f"{name}-val.npz", root / name
+
+
+def make_dataset(cfg, progress=False):
+    """The dataset of ``cfg`` in OGBench's layout, made (or finished) in chunks of
+    ``cfg.chunk_episodes`` episodes; returns the path of the training file."""
+    from .. import mazes
+    n_episodes, steps = episodes_of(cfg)
+    name, train, val, chunks = dataset_files(cfg)
+    if train.exists() and val.exists():
+        return train
+    chunks.mkdir(parents=True, exist_ok=True)
+    n_val = max(1, n_episodes // 10)
+    parts = {"train": [], "val": []}
+    for split, first, count in (("train", 0, n_episodes), ("val", n_episodes, n_val)):
+        for start in range(first, first + count, cfg.chunk_episodes):
+            stop = min(first + count, start + cfg.chunk_episodes)
+            path = chunks / f"{split}_{start:06d}_{stop:06d}.npz"
+            if not path.exists():  # a chunk is a pure function of (seed, its episodes)
+                mazes.collect_dataset(cfg.env, cfg.dataset_type, stop - start, steps,
+                                      noise=cfg.noise, seed=cfg.seed, first_episode=start,
+                                      progress=progress).save(path)
+            parts[split].append(path)
+    for split, path in (("train", train), ("val", val)):
+        batches = [Transitions.load(p) for p in parts[split]]
+        _concatenate(batches).to_ogbench(path)
+    return train
+
+
+def episodes_of(cfg):
+    from .. import mazes
+    n, steps = mazes.recipe(cfg.env, cfg.dataset_type)
+    return cfg.n_episodes or n, cfg.episode_steps or steps
+
+
+def _concatenate(batches):
+    fields = ("observations", "actions", "rewards", "next_observations", "terminated",
+              "truncated", "episodes")
+    cat = {f: np.concatenate([getattr(b, f) for b in batches]) for f in fields}
+    return Transitions(**cat)
+
+
+def subsample(tr, fraction, seed):
+    """The transitions of a random ``fraction`` of the episodes."""
+    eps = np.unique(tr.episodes)
+    keep = np.random.default_rng(seed).choice(eps, max(1, int(round(fraction * len(eps)))),
+                                              replace=False)
+    return tr.subset(np.isin(tr.episodes, keep))
+
+
+# -- graph and network -------------------------------------------------------------------------
+def graph_of(cfg, tr, folder, stage, name):
+    """The GraphDistance of ``tr`` (``folder/graph.pt``, built once)."""
+    from .. import mazes
+    path = folder / "graph.pt"
+    if path.exists():
+        return load(path)
+    with stage(f"{name}graph"):
+        eps = cfg.epsilon if cfg.epsilon is not None else mazes.EPSILON[cfg.env]
+        g = TSDLGraph.build(tr, eps)
+        gd = GraphDistance(g, k_landmark=cfg.k_landmark)
+    gd.save(path)
+    stage.run.metrics[f"{name}graph"] = dict(nodes=g.n_nodes, edges=g.n_edges, epsilon=eps,
+                                            edges_per_node=g.n_edges / g.n_nodes)
+    return gd
+
+
+def network_of(cfg, gd, tr, folder, stage, name, time_limit, writer):
+    """The QuasimetricDistance fitted to ``gd``: ``folder/model.pt`` once the fit has ended
+    (its ``checkpoint.pt`` is then removed), else the fit, resumed from ``checkpoint.pt``."""
+    import dataclasses
+
+    import torch
+    path = folder / "model.pt"
+    if path.exists() and not (folder / "checkpoint.pt").exists():
+        return load(path, device=cfg.device)
+    with stage(f"{name}neural"):
+        torch.manual_seed(cfg.seed)
+        model = QuasimetricDistance(tr.state_dim, **cfg.model_options()).to(cfg.device)
+        train = dataclasses.replace(subconfig(TrainConfig, cfg), time_limit=time_limit)
+        trainer = fit_in_run(model, gd, tr, train, folder, writer=writer, resume=True,
+                             checkpoint_every=cfg.checkpoint_every,
+                             job_config=config_dict(cfg), progress=cfg.progress)
+    (folder / "checkpoint.pt").unlink(missing_ok=True)  # finished: model.pt is the result
+    stage.run.metrics[f"{name}neural"] = dict(
+        steps=trainer.step_, final=trainer.history_[-1] if trainer.history_ else {})
+    return load(path, device=cfg.device)
+
+
+def isomap_of(tr, epsilon):
+    """An Isomap-style distance: the undirected graph over the states with every edge
+    (transitions and epsilon-neighbours) weighing its L2 length; shortest paths through it."""
+    g = TSDLGraph.build(tr, epsilon, weighting="l2", directed=False)
+    return GraphDistance(g)
+
+
+# -- evaluation --------------------------------------------------------------------------------
+def pair_sets(cfg, tr):
+    """The three pair sets: name -> (sources, targets). Dataset states are drawn from the
+    batch's observations, novel positions uniformly over the free space, the task set from
+    OGBench's five task starts and goals to novel positions."""
+    from .. import mazes
+    rng = np.random.default_rng(cfg.pair_seed)
+    obs = tr.observations
+    starts, goals = mazes.task_goals(cfg.env)
+    return {
+        "dataset": (obs[rng.choice(len(obs), cfg.pair_sources, replace=False)],
+                    obs[rng.choice(len(obs), cfg.pair_targets, replace=False)]),
+        "novel": (mazes.sample_free(cfg.env, cfg.pair_sources, rng),
+                  mazes.sample_free(cfg.env, cfg.pair_targets, rng)),
+        "tasks": (np.concatenate([starts, goals]),
+                  mazes.sample_free(cfg.env, cfg.pair_targets, rng)),
+    }
+
+
+def agreement(pred, true):
+    """Spearman correlation, the fitted scale (median of true / predicted over the pairs
+    finite in both), the median relative error of the scaled distance (an unreachable
+    prediction counts as an infinite error) and the share of truly reachable pairs the
+    distance calls unreachable."""
+    from scipy.stats import spearmanr
+    fin = np.isfinite(true) & (true > 0)
+    both = fin & np.isfinite(pred) & (pred > 0)
+    if not both.any():
+        return dict(spearman=math.nan, scale=math.nan, median_rel_error=math.nan,
+                    unreachable=float(np.mean(~np.isfinite(pred[fin]))) if fin.any() else 0.0,
+                    pairs=int(fin.sum()))
+    scale = float(np.median(true[both] / pred[both]))
+    err = np.where(np.isfinite(pred[fin]), np.abs(scale * pred[fin] - true[fin]) / true[fin],
+                   np.inf)
+    return dict(spearman=float(spearmanr(pred[fin], true[fin]).statistic), scale=scale,
+                median_rel_error=float(np.median(err)),
+                unreachable=float(np.mean(~np.isfinite(pred[fin]))), pairs=int(fin.sum()))
+
+
+def compare(cfg, sets, distances, stage, label):
+    """Every distance against the truth on every pair set and split: nested dict
+    set -> split -> distance -> metrics; and the seconds of each distance on each set."""
+    from .. import mazes
+    out, seconds = {}, {}
+    for set_name, (X, Y) in sets.items():
+        with stage(f"{label}truth_{set_name}"):
+            truth = mazes.shortest_steps(cfg.env, X, Y)
+            wall = mazes.crosses_wall(cfg.env, X, Y)
+        near = truth <= NEAR_CELLS * mazes.maze_layout(cfg.env).maze_unit / mazes.STEP_SIZE
+        splits = dict(all=np.ones_like(near), near=near, far=~near, wall=wall, open=~wall)
+        out[set_name] = {s: {} for s in splits}
+        for dist_name, dist in distances.items():
+            t0 = time.perf_counter()
+            with stage(f"{label}{dist_name}_{set_name}"):
+                pred = dist.pairwise(X, Y)
+            seconds[f"{dist_name}/{set_name}"] = time.perf_counter() - t0
+            for split, mask in splits.items():
+                out[set_name][split][dist_name] = agreement(pred[mask], truth[mask])
+    return out, seconds
+
+
+def field_figure(cfg, distances, scales):
+    """The distance field to one task goal over the maze: truth and each distance (scaled)."""
+    from .._extras import require
+    from .. import mazes
+    Figure = require("matplotlib.figure", "the distance-field image").Figure
+    lay = mazes.maze_layout(cfg.env)
+    _, goals = mazes.task_goals(cfg.env)
+    goal = goals[cfg.field_task - 1][None]
+    h, w = lay.maze_map.shape
+    step = lay.maze_unit / 8
+    xs = np.arange(-lay.offset[0] - lay.maze_unit / 2, -lay.offset[0] + (w - 0.5) * lay.maze_unit,
+                   step) + step / 2
+    ys = np.arange(-lay.offset[1] - lay.maze_unit / 2, -lay.offset[1] + (h - 0.5) * lay.maze_unit,
+                   step) + step / 2
+    gx, gy = np.meshgrid(xs, ys)
+    P = np.stack([gx.ravel(), gy.ravel()], 1)
+    free = mazes.free_mask(cfg.env, P)
+    panels = {"truth": np.full(len(P), np.nan)}
+    panels["truth"][free] = mazes.shortest_steps(cfg.env, P[free], goal)[:, 0]
+    for name, dist in distances.items():
+        v = np.full(len(P), np.nan)
+        v[free] = scales.get(name, 1.0) * dist.pairwise(P[free], goal)[:, 0]
+        panels[name] = v
+    hi = np.nanpercentile(panels["truth"], 99)
+    fig = Figure(figsize=(4 * len(panels), 4), layout="constrained")
+    axes = fig.subplots(1, len(panels))
+    for ax, (name, v) in zip(np.atleast_1d(axes), panels.items()):
+        im = ax.imshow(np.minimum(v, hi).reshape(gx.shape), origin="lower", cmap="viridis",
+                       vmin=0, vmax=hi, extent=(xs[0], xs[-1], ys[0], ys[-1]))
+        ax.plot(*goal[0], marker="*", color="red", ms=12)
+        ax.set_title(name if name == "truth" else f"{name} (x{scales.get(name, 1.0):.2f})")
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.colorbar(im, ax=axes, shrink=0.8, label=f"steps to task {cfg.field_task}'s goal")
+    return fig
+
+
+# -- the job -----------------------------------------------------------------------------------
+def run_mazes(cfg: MazeJobConfig):
+    """Run the stages of ``cfg``; returns the metrics (also in ``metrics.json``)."""
+    from .. import mazes
+    set_threads(cfg.threads)
+    name = mazes.dataset_name(cfg.env, cfg.dataset_type)
+    if cfg.run_name is None:  # a fixed name: running the job again resumes it
+        cfg.run_name = f"{name}__mazes__{cfg.seed}"
+    run = Run(cfg, name, "mazes")
+    stage = Stages(run)
+    m = run.metrics
+    m.update(run_dir=str(run.dir), dataset=name)
+    with stage("data"):
+        path = make_dataset(cfg, cfg.progress)
+        tr = Transitions.from_ogbench(path)
+    m["data"] = dict(path=str(path), transitions=len(tr), episodes=tr.n_episodes)
+    if cfg.stages == ["data"]:
+        run.finish({})
+        return m
+    gd = graph_of(cfg, tr, run.dir, stage, "")
+    distances = {"exact": gd}
+    if "neural" in cfg.stages:
+        distances["neural"] = network_of(cfg, gd, tr, run.dir, stage, "", cfg.time_limit,
+                                         run.writer)
+    if "evaluate" in cfg.stages:
+        epsilon = m.get("graph", {}).get("epsilon", gd.graph.params["epsilon"])
+        with stage("isomap_graph"):
+            distances["isomap"] = isomap_of(tr, epsilon)
+        distances["l2"] = L2Distance()
+        sets = pair_sets(cfg, tr)
+        m["full"], m["full_seconds"] = compare(cfg, sets, distances, stage, "")
+        if cfg.subsample:
+            sub = subsample(tr, cfg.subsample, cfg.seed)
+            folder = run.dir / "subsample"
+            folder.mkdir(exist_ok=True)
+            sgd = graph_of(cfg, sub, folder, stage, "sub_")
+            sub_d = {"exact": sgd}
+            if "neural" in cfg.stages:
+                sub_d["neural"] = network_of(cfg, sgd, sub, folder, stage, "sub_",
+                                             cfg.subsample_time_limit, None)
+            sub_d["isomap"] = isomap_of(sub, epsilon)
+            sub_d["l2"] = L2Distance()
+            m["subsample"], m["subsample_seconds"] = compare(cfg, sets, sub_d, stage, "sub_")
+            m["subsample_transitions"] = len(sub)
+        scales = {k: v["scale"] for k, v in m["full"]["dataset"]["all"].items()}
+        fig = field_figure(cfg, {k: distances[k] for k in ("exact", "neural")
+                                 if k in distances}, scales)
+        results = Path(cfg.results_root)
+        results.mkdir(parents=True, exist_ok=True)
+        fig.savefig(results / f"{name}_field.png", dpi=90)
+        run.writer.add_figure("distance_field", fig, 0)
+        for set_name, splits in m["full"].items():
+            for dist_name, rec in splits["all"].items():
+                run.scalar(f"{set_name}/{dist_name}_spearman", rec["spearman"])
+                run.scalar(f"{set_name}/{dist_name}_median_rel_error", rec["median_rel_error"])
+        write_json(results / f"{name}.json", {k: v for k, v in m.items() if k != "run_dir"})
+    run.finish({f"hparam/{s}_{d}_spearman": m["full"][s]["all"][d]["spearman"]
+                for s in ("dataset", "novel") for d in ("exact", "neural")
+                if "full" in m and d in m["full"][s]["all"]})
+    if "full" in m:
+        print(summary_table(m))
+    return m
+
+
+def summary_table(m):
+    """The ``all`` split of every pair set and distance, as a Markdown table."""
+    lines = ["| fitted on | pairs | distance | Spearman | scale | median rel. error | "
+             "unreachable |", "|---|---|---|---|---|---|---|"]
+    for fit in ("full", "subsample"):
+        for set_name, splits in m.get(fit, {}).items():
+            for dist, r in splits["all"].items():
+                lines.append(f"| {fit} | {set_name} | {dist} | {r['spearman']:.3f} | "
+                             f"{r['scale']:.3f} | {r['median_rel_error']:.3f} | "
+                             f"{r['unreachable']:.3f} |")
+    return "\n".join(lines)
