@@ -18,6 +18,8 @@ BENCHES = {
                      "steps=30", "eval_every=15", "eval_sources=20"],
                     ["median_rel_error", "landmark extension", '"pool_recall"',
                      '"ms_per_query"', "written"]),
+    "maze_epsilon": (["--data", "{tmp}/maze.npz", "--epsilons", "0.1", "0.2", "--sources", "3",
+                      "--targets", "30"], ["edges/node", "dataset: spearman"]),
     "quasimetric_step": (["--repeat", "1", "--episodes", "5"],
                          ["IQE inference", "IQE components", "Acrobot training step"]),
 }
@@ -27,6 +29,10 @@ BENCHES = {
 @pytest.mark.parametrize("name", sorted(BENCHES))
 def test_benchmark_runs_on_small_data(name, tmp_path):
     args, expected = BENCHES[name]
+    if name == "maze_epsilon":
+        from tsdl_torch import mazes
+        mazes.collect_dataset("pointmaze-medium-v0", "navigate", 3, 100).to_ogbench(
+            tmp_path / "maze.npz")
     cmd = [sys.executable, str(ROOT / "bench" / f"{name}.py"),
            *(a.format(tmp=tmp_path) for a in args)]
     r = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)

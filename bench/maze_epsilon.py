@@ -1,0 +1,77 @@
+"""Benchmark: the epsilon of a PointMaze graph, against the true steps (``mazes.EPSILON``).
+
+    python bench/maze_epsilon.py --env pointmaze-medium-v0 --type navigate
+        [--epsilons 0.02 0.03 0.04] [--sources 20] [--targets 1000] [--data-dir data]
+
+For each epsilon (raw xy units) on the 1M-transition dataset of ``python -m train.mazes
+... stages=[data]``: the graph's edges per node, its build seconds and the process's peak
+memory, the seconds of the searches, and the exact distance's agreement with
+``mazes.shortest_steps`` on dataset pairs and on novel positions uniform over the free space
+(Spearman, the fitted scale, the median relative error after it, the share of truly reachable
+pairs the graph calls unreachable). The recommended epsilon keeps the dataset pairs' goals
+(Spearman 0.98, error 0.10) with a graph under 8 GB built and searched in minutes.
+"""
+import argparse
+import os
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+
+import tsdl_torch as T
+from tsdl_torch import mazes
+from tsdl_torch.jobs.mazes import agreement
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--env", default="pointmaze-medium-v0", choices=mazes.ENV_NAMES)
+    p.add_argument("--type", default="navigate", choices=mazes.DATASET_TYPES)
+    p.add_argument("--epsilons", type=float, nargs="+", default=[0.02, 0.03, 0.04])
+    p.add_argument("--sources", type=int, default=20)
+    p.add_argument("--targets", type=int, default=1000)
+    p.add_argument("--data-dir", default=os.environ.get("TSDL_DATA_DIR", "data"))
+    p.add_argument("--data", help="a Transitions .npz or OGBench .npz instead of the data folder")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--threads", type=int, default=2)
+    a = p.parse_args()
+    T.set_threads(a.threads)
+    path = Path(a.data) if a.data else (Path(a.data_dir) /
+                                        f"{mazes.dataset_name(a.env, a.type)}.npz")
+    try:
+        tr = T.Transitions.from_ogbench(path)
+    except ValueError:  # a batch saved by Transitions.save
+        tr = T.Transitions.load(path)
+    rng = np.random.default_rng(a.seed)
+    obs = tr.observations
+    sets = {"dataset": (obs[rng.choice(len(obs), a.sources, replace=False)],
+                        obs[rng.choice(len(obs), a.targets, replace=False)]),
+            "novel": (mazes.sample_free(a.env, a.sources, rng),
+                      mazes.sample_free(a.env, a.targets, rng))}
+    truth = {k: mazes.shortest_steps(a.env, *v) for k, v in sets.items()}
+    print(f"{path.name}: {len(tr)} transitions; {a.sources} x {a.targets} pairs a set, "
+          f"{a.threads} threads")
+    print(f"{'epsilon':>8} {'edges/node':>10} {'build s':>8} {'peak GB':>8} {'search s':>9}  "
+          + "  ".join(f"{k + ': spearman / scale / error / unreachable':>44}" for k in sets))
+    for eps in sorted(a.epsilons):  # ascending: the peak memory is the process's so far
+        t0 = time.perf_counter()
+        g = T.TSDLGraph.build(tr, eps)
+        build = time.perf_counter() - t0
+        gd = T.GraphDistance(g)
+        cells, search = [], 0.0
+        for name, (X, Y) in sets.items():
+            t0 = time.perf_counter()
+            D = gd.pairwise(X, Y)
+            search += time.perf_counter() - t0
+            r = agreement(D, truth[name])
+            cells.append(f"{r['spearman']:.4f} / {r['scale']:.3f} / {r['median_rel_error']:.4f}"
+                         f" / {r['unreachable']:.4f}")
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+        print(f"{eps:>8} {g.n_edges / g.n_nodes:>10.1f} {build:>8.1f} {peak:>8.2f} "
+              f"{search:>9.1f}  " + "  ".join(f"{c:>44}" for c in cells), flush=True)
+        del g, gd
+
+
+if __name__ == "__main__":
+    main()
