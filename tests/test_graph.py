@@ -162,3 +162,28 @@ def test_l2_weighting_undirected_is_the_isomap_geodesic():
     D = T.GraphDistance(g).pairwise(S, S)
     np.testing.assert_allclose(D, ref, rtol=1e-12)
     np.testing.assert_allclose(D, D.T, rtol=1e-12)
+
+
+def test_n_neighbors_adds_the_k_nearest_rule_to_the_epsilon_ball():
+    # a dense cluster and one far state: the ball leaves it without edges, k-nearest does not
+    obs = np.array([[0.0], [0.1], [0.2], [0.3], [5.0]])
+    nxt = obs + 0.05
+    batch = make_batch(obs, np.zeros(5, int), nxt)
+    ball = T.TSDLGraph.build(batch, 0.15)
+    knn = T.TSDLGraph.build(batch, 0.15, n_neighbors=3)  # 5.0's 3 nearest reach a start
+    far = ball.node_of(np.array([[5.0]]))[0]
+    assert ball.adjacency_[:, far].nnz == 0  # no transition leads to it, no state is near
+    into = knn.adjacency_[:, far]
+    assert into.nnz > ball.adjacency_[:, far].nnz and knn.adjacency_[far].nnz > 1
+    assert knn.params["n_neighbors"] == 3 and "n_neighbors" not in ball.params
+    # every ball edge stays, with its weight; the k-nearest edges weigh proportionally too
+    B, K = ball.adjacency_.toarray(), knn.adjacency_.toarray()
+    assert np.all(K[B > 0] == B[B > 0])
+    u, v = np.nonzero((K > 0) & (B == 0))
+    S = knn.states_
+    longest = {i: np.linalg.norm(S[i] - S[j]) for i, j in zip(*np.nonzero(B == 1))}
+    for a, b in zip(u, v):
+        if a in longest:
+            np.testing.assert_allclose(K[a, b], np.linalg.norm(S[a] - S[b]) / longest[a])
+    with pytest.raises(ValueError, match="n_neighbors must be >= 1"):
+        T.TSDLGraph.build(batch, 0.15, n_neighbors=0)

@@ -65,7 +65,7 @@ class TSDLGraph:
 
     @classmethod
     def build(cls, transitions, epsilon, weighting="proportional", directed=True,
-              standardize=False):
+              standardize=False, n_neighbors=None):
         """Algorithm 1 of the thesis, vectorised.
 
         Parameters
@@ -83,6 +83,14 @@ class TSDLGraph:
             ``False`` adds every edge in both directions, keeping the smaller weight.
         standardize : bool
             Divide each feature by its standard deviation over the states before any L2 distance.
+        n_neighbors : int >= 1, optional
+            Also give each state the neighbourhood of ISOMAP's k-nearest-neighbour rule: s and
+            t are neighbours if t is one of the ``n_neighbors`` nearest states of s or s one of
+            t's, whatever their distance. The epsilon-ball alone leaves states in sparsely
+            sampled regions (along walls, say) without edges into them; the k-nearest rule
+            keeps them connected without widening epsilon, and so the edge count, where
+            samples are dense. Its edges are epsilon-edges in every other respect (weights,
+            who gets them).
 
         Notes
         -----
@@ -100,6 +108,8 @@ class TSDLGraph:
             raise ValueError(f"directed must be a bool; got {directed!r}")
         if not isinstance(standardize, (bool, np.bool_)):
             raise ValueError(f"standardize must be a bool; got {standardize!r}")
+        if n_neighbors is not None:
+            check_scalar(n_neighbors, "n_neighbors", numbers.Integral, low=1)
 
         n = len(transitions)
         both = np.concatenate([transitions.observations, transitions.next_observations])
@@ -113,7 +123,16 @@ class TSDLGraph:
         # Transition edges, weight 1 (self-loops carry no information for shortest paths).
         moving = src != dst
         t_u, t_v = src[moving], dst[moving]
-        pairs = cKDTree(z).query_pairs(epsilon, output_type="ndarray")
+        tree = cKDTree(z)
+        pairs = tree.query_pairs(epsilon, output_type="ndarray")
+        if n_neighbors is not None and n_nodes > 1:
+            k = min(n_neighbors, n_nodes - 1)
+            _, nn = tree.query(z, k=k + 1)
+            u = np.repeat(np.arange(n_nodes), k + 1)
+            v = nn.reshape(-1)
+            off = u != v  # a state's own entry (ties aside, the first)
+            knn = np.stack([np.minimum(u[off], v[off]), np.maximum(u[off], v[off])], 1)
+            pairs = np.unique(np.concatenate([pairs, knn]), axis=0)
         e_u = np.concatenate([pairs[:, 0], pairs[:, 1]])
         e_v = np.concatenate([pairs[:, 1], pairs[:, 0]])
         if weighting == "proportional":
@@ -144,6 +163,8 @@ class TSDLGraph:
         adjacency = _csr(u, v, w, n_nodes)
         params = dict(epsilon=float(epsilon), weighting=weighting, directed=bool(directed),
                       standardize=bool(standardize))
+        if n_neighbors is not None:
+            params["n_neighbors"] = int(n_neighbors)
         return cls(states, adjacency, scale, src, dst, states, np.arange(n_nodes), params)
 
     def save(self, path):
