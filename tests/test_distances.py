@@ -290,3 +290,23 @@ def test_episode_bound_bad_inputs(rng):
     S = tr.observations
     np.testing.assert_array_equal(EpisodeBound(T.L2Distance(), inter).pairwise(S, S),
                                   EpisodeBound(T.L2Distance(), tr).pairwise(S, S))
+
+
+def test_sources_answer_as_pairwise_for_every_distance(rng):
+    """sources(X).to(Y) prepares X once (search ends, latents) for targets given later."""
+    import torch
+    batch = random_walks(rng, n_walks=20, steps=10)
+    g = T.TSDLGraph.build(batch, 0.12)
+    X = np.concatenate([g.states_[:50], rng.uniform(-1, 1, (10, 2))])
+    Y = np.concatenate([g.states_[60:63], rng.uniform(-1, 1, (2, 2)), X[55:56]])
+    torch.manual_seed(0)
+    for dist in (T.GraphDistance(g), T.L2Distance(),
+                 T.QuasimetricDistance(2, latent_dim=16, hidden=16)):
+        prepared = dist.sources(X)
+        assert len(prepared) == len(X)
+        for targets in (Y, Y[:1], Y[-1]):
+            A, B = prepared.to(targets), dist.pairwise(X, targets)
+            assert A.shape == B.shape
+            np.testing.assert_array_equal(np.isinf(A), np.isinf(B))
+            np.testing.assert_allclose(A[np.isfinite(B)], B[np.isfinite(B)], rtol=1e-12)
+        assert prepared.to(X[55])[55, 0] <= 1e-6  # a novel source is 0 from itself

@@ -46,11 +46,39 @@ class Distance:
         """Prepare k-nearest-target queries over ``targets`` ``(m, d)``; returns a NeighborIndex."""
         raise NotImplementedError
 
+    def sources(self, X):
+        """Prepare distances from a fixed set of states ``X`` ``(n, d)`` to any targets, for
+        many sources and few targets (acting toward a goal): ``sources(X).to(Y)`` is
+        ``pairwise(X, Y)``, with what depends on X alone done once. Returns a SourceSet."""
+        return SourceSet(self, self._states(X, "X"))
+
     def _states(self, X, name):
         X = np.asarray(X)
         if X.ndim == 1:
             X = X[None]
         return check_states(X, name, dim=self.dim)
+
+
+class SourceSet:
+    """Distances from a fixed set of sources to any targets (made by ``Distance.sources``).
+
+    This base answers through ``pairwise``; a distance that can prepare its sources (the
+    graph's search ends, the network's latents) returns its own subclass.
+    """
+
+    def __init__(self, distance, X):
+        self.distance, self.X = distance, X
+
+    def __len__(self):
+        return len(self.X)
+
+    def to(self, Y):
+        """Distances from every source to each row of ``Y``.
+
+        Shape:
+            Y: ``(m, d)`` or ``(d,)`` -> ``(n_sources, m)``.
+        """
+        return self.distance.pairwise(self.X, Y)
 
 
 class NeighborIndex:
@@ -290,6 +318,12 @@ class GraphDistance(_Saveable, Distance):
         # the min over each end's landmarks of the distance plus the offset
         return np.minimum.reduceat(C + d_off[None, :], d_ptr[:-1], axis=1)
 
+    def sources(self, X):
+        """Fixed sources for targets given later: their search ends are found once, and
+        ``to(Y)`` searches the reversed graph from the rows of Y (one search a row), so a
+        million sources to one goal cost one search."""
+        return _GraphSources(self, self._states(X, "X"))
+
     def _csr_reversed(self):
         if getattr(self, "_csr_T", None) is None:
             t = self.graph.adjacency_.T.tocsr()
@@ -316,6 +350,23 @@ class GraphDistance(_Saveable, Distance):
             bar.update(len(sources[s:s + step]))
         bar.close()
         return out_d, out_i
+
+
+class _GraphSources(SourceSet):
+    def __init__(self, distance, X):
+        super().__init__(distance, X)
+        self.ends, self.row_end, self.novel = distance._ends(X)
+
+    def to(self, Y):
+        d = self.distance
+        Y = d._states(Y, "Y")
+        ends, row_end, novel = d._ends(Y)
+        D = d._rows(d._csr_reversed(), ends, self.ends).T[np.ix_(self.row_end, row_end)]
+        if self.novel.any() and novel.any():  # a novel state is 0 from itself
+            xi, yi = np.flatnonzero(self.novel), np.flatnonzero(novel)
+            r, c = np.nonzero(_row_keys(self.X[xi])[:, None] == _row_keys(Y[yi])[None, :])
+            D[xi[r], yi[c]] = 0.0
+        return D
 
 
 class _GraphIndex(NeighborIndex):

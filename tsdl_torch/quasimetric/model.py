@@ -10,7 +10,8 @@ from torch import nn
 
 from .._checks import check_choice, check_scalar
 from ..checkpoint import load_checkpoint, register, save_checkpoint
-from ..distances import Distance
+from ..distances import Distance, SourceSet
+from . import _kernels
 from .heads import HEADS, IQE
 from .latent import LatentSpace
 from .search import SEARCHES, LatentIndex
@@ -165,6 +166,11 @@ class QuasimetricDistance(nn.Module, Distance, LatentSpace):
         return _routed_pairwise(self, self.latents(X), self.latents(Y), self.table_rows(X),
                                 self.table_rows(Y))
 
+    def sources(self, X):
+        """Fixed sources for targets given later: X is encoded (and, for the IQE head on the
+        CPU, its coordinates sorted) once, so ``to(Y)`` is one batched head call."""
+        return LatentSources(self, self._states(X, "X"))
+
     def state_set(self, states, latents=None):
         """Distances among a fixed set of ``states`` ``(n, d)``, each encoded (or looked up)
         once: ``.pairs(q, t)`` and ``.pairwise(q, t)`` take index arrays into ``states``.
@@ -252,6 +258,26 @@ class QuasimetricDistance(nn.Module, Distance, LatentSpace):
         except (KeyError, TypeError, RuntimeError, ValueError) as exc:
             raise ValueError(f"checkpoint {str(path)!r} does not match QuasimetricDistance: "
                              f"{exc}") from exc
+
+
+class LatentSources(SourceSet):
+    """See :meth:`QuasimetricDistance.sources`."""
+
+    def __init__(self, model, X):
+        super().__init__(model, X)
+        self.Z, self.rows = model.latents(X), model.table_rows(X)
+        self._sorted = (_kernels.sort_components(self.Z, model.head.component_size)
+                        if model._iqe_fast() else None)
+
+    @torch.no_grad()
+    def to(self, Y):
+        model = self.distance
+        Y = model._states(Y, "Y")
+        ZY, ry = model.latents(Y), model.table_rows(Y)
+        if self._sorted is not None and not ((self.rows >= 0).any() and (ry >= 0).any()):
+            return float(model.log_scale.exp()) * _kernels.iqe_matrix(*self._sorted, ZY,
+                                                                      *model._iqe_args())
+        return _routed_pairwise(model, self.Z, ZY, self.rows, ry)
 
 
 class StateSet:
