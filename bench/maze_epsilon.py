@@ -1,10 +1,12 @@
-"""Benchmark: the epsilon of a PointMaze graph, against the true steps (``mazes.EPSILON``).
+"""Benchmark: the neighbourhoods of a PointMaze graph against the true steps
+(``mazes.EPSILON``, ``mazes.N_NEIGHBORS``).
 
     python bench/maze_epsilon.py --env pointmaze-medium-v0 --type navigate
-        [--epsilons 0.02 0.03 0.04] [--sources 20] [--targets 1000] [--data-dir data]
+        [--epsilons 0.01 0.02 0.03] [--neighbors 0 8] [--sources 20] [--targets 1000]
 
-For each epsilon (raw xy units) on the 1M-transition dataset of ``python -m train.mazes
-... stages=[data]``: the graph's edges per node, its build seconds and the process's peak
+For each epsilon (raw xy units) and each ``n_neighbors`` (0: the epsilon-ball alone) on the
+1M-transition dataset of ``python -m train.mazes ... stages=[data]``: the graph's edges per
+node, its build seconds and the process's peak
 memory, the seconds of the searches, and the exact distance's agreement with
 ``mazes.shortest_steps`` on dataset pairs and on novel positions uniform over the free space
 (Spearman, the fitted scale, the median relative error after it, the share of truly reachable
@@ -28,7 +30,9 @@ def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--env", default="pointmaze-medium-v0", choices=mazes.ENV_NAMES)
     p.add_argument("--type", default="navigate", choices=mazes.DATASET_TYPES)
-    p.add_argument("--epsilons", type=float, nargs="+", default=[0.02, 0.03, 0.04])
+    p.add_argument("--epsilons", type=float, nargs="+", default=[0.01, 0.02, 0.03])
+    p.add_argument("--neighbors", type=int, nargs="+", default=[0, 8],
+                   help="n_neighbors of the graph (0: none, the epsilon-ball alone)")
     p.add_argument("--sources", type=int, default=20)
     p.add_argument("--targets", type=int, default=1000)
     p.add_argument("--data-dir", default=os.environ.get("TSDL_DATA_DIR", "data"))
@@ -52,11 +56,12 @@ def main():
     truth = {k: mazes.shortest_steps(a.env, *v) for k, v in sets.items()}
     print(f"{path.name}: {len(tr)} transitions; {a.sources} x {a.targets} pairs a set, "
           f"{a.threads} threads")
-    print(f"{'epsilon':>8} {'edges/node':>10} {'build s':>8} {'peak GB':>8} {'search s':>9}  "
+    print(f"{'epsilon':>8} {'k':>3} {'edges/node':>10} {'build s':>8} {'peak GB':>8} {'search s':>9}  "
           + "  ".join(f"{k + ': spearman / scale / error / unreachable':>44}" for k in sets))
-    for eps in sorted(a.epsilons):  # ascending: the peak memory is the process's so far
+    # ascending: the peak memory printed is the process's so far
+    for k, eps in sorted((k, e) for e in a.epsilons for k in a.neighbors):
         t0 = time.perf_counter()
-        g = T.TSDLGraph.build(tr, eps)
+        g = T.TSDLGraph.build(tr, eps, n_neighbors=k or None)
         build = time.perf_counter() - t0
         gd = T.GraphDistance(g)
         cells, search = [], 0.0
@@ -68,7 +73,7 @@ def main():
             cells.append(f"{r['spearman']:.4f} / {r['scale']:.3f} / {r['median_rel_error']:.4f}"
                          f" / {r['unreachable']:.4f}")
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-        print(f"{eps:>8} {g.n_edges / g.n_nodes:>10.1f} {build:>8.1f} {peak:>8.2f} "
+        print(f"{eps:>8} {k:>3} {g.n_edges / g.n_nodes:>10.1f} {build:>8.1f} {peak:>8.2f} "
               f"{search:>9.1f}  " + "  ".join(f"{c:>44}" for c in cells), flush=True)
         del g, gd
 

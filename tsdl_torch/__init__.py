@@ -9,6 +9,7 @@ that uses them.
 * distances, one interface: :class:`Distance`, :class:`GraphDistance`, :class:`L2Distance`,
   :class:`QuasimetricDistance` (``tsdl_torch.quasimetric``)
 * the policy: :class:`DkNN`, :func:`evaluate`
+* goals: :class:`GoalReacher` (acting toward a goal with any distance), :func:`evaluate_goals`
 * files: every fitted object has ``save(path)``; :func:`load` returns what a file holds
 """
 import warnings as _warnings
@@ -21,11 +22,13 @@ from .data import Transitions, collect
 from .distances import Distance, GraphDistance, L2Distance, NeighborIndex
 from .dknn import DkNN
 from .evaluation import evaluate
+from .goals import GoalReacher, evaluate_goals
 from .graph import TSDLGraph, sparsify
 from .quasimetric import QuasimetricDistance
 
 __all__ = ["Transitions", "collect", "TSDLGraph", "sparsify", "Distance", "NeighborIndex",
            "GraphDistance", "L2Distance", "QuasimetricDistance", "load", "DkNN", "evaluate",
+           "GoalReacher", "evaluate_goals",
            "set_threads", "envs", "__version__"]
 
 # old name -> (module, name): kept for one release, with a DeprecationWarning

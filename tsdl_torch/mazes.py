@@ -39,9 +39,9 @@ from ._checks import check_choice, check_scalar, check_states
 from .data import Transitions
 
 __all__ = ["ENV_NAMES", "DATASET_TYPES", "STEP_SIZE", "CLEARANCE", "SNAP_TOLERANCE", "RECIPES",
-           "EPSILON", "MazeLayout", "maze_layout", "task_goals", "oracle_subgoal",
+           "EPSILON", "N_NEIGHBORS", "MazeLayout", "maze_layout", "task_goals", "oracle_subgoal",
            "collect_dataset", "dataset_name", "recipe", "shortest_steps", "crosses_wall",
-           "sample_free", "free_mask"]
+           "sample_free", "free_mask", "goal_check"]
 
 ENV_NAMES = ("pointmaze-medium-v0", "pointmaze-large-v0", "pointmaze-giant-v0",
              "pointmaze-teleport-v0")
@@ -771,9 +771,13 @@ RECIPES = {"navigate": (1000, 1001), "stitch": (5000, 201)}
 _GIANT_NAVIGATE = (500, 2001)
 
 #: The recommended epsilon of each maze, in raw xy units, for the 1M-transition datasets of
-#: either type (the sweep against the truth that chose it: docs/datasets.md).
-EPSILON = {"pointmaze-medium-v0": 0.05, "pointmaze-large-v0": 0.05,
-           "pointmaze-giant-v0": 0.05, "pointmaze-teleport-v0": 0.05}
+#: either type, with :data:`N_NEIGHBORS` (the sweep against the truth that chose them,
+#: ``bench/maze_epsilon.py``: docs/datasets.md).
+EPSILON = {"pointmaze-medium-v0": 0.02, "pointmaze-large-v0": 0.02,
+           "pointmaze-giant-v0": 0.02, "pointmaze-teleport-v0": 0.02}
+#: The k-nearest neighbourhood added to the epsilon-ball (``TSDLGraph.build(n_neighbors=)``):
+#: without it, states along the walls, where the oracle's data is thin, have no edges into them.
+N_NEIGHBORS = 8
 
 
 def dataset_name(env_name, dataset_type):
@@ -863,3 +867,12 @@ def free_mask(env_name, X):
     inside = (cells[:, 0] >= 0) & (cells[:, 0] < h) & (cells[:, 1] >= 0) & (cells[:, 1] < w)
     return inside & (_depths(np.where(inside[:, None], X, 0.0), geo) < 0)
 
+
+def goal_check(env_name):
+    """A ``goal_check`` for :class:`~tsdl_torch.GoalReacher`: raises ``ValueError`` for a goal
+    the point cannot occupy (inside a wall, off the maze), saying what was given."""
+    geo = _geometry(_check_env_name(env_name))
+
+    def check(goals):
+        geo.check(goals, "goal")
+    return check

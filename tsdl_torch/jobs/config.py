@@ -143,6 +143,8 @@ class MazeJobConfig(QuasimetricJobConfig):
     epsilon: Optional[float] = _f(None, "radius of the epsilon-neighbourhoods in raw xy units "
                                   "(default: tsdl_torch.mazes.EPSILON of the maze)", low=0,
                                   low_open=True)
+    n_neighbors: Optional[int] = _f(None, "k-nearest neighbourhood added to the epsilon-ball "
+                                    "(default: tsdl_torch.mazes.N_NEIGHBORS; 0: none)", low=0)
     k_landmark: int = _f(default_of(GraphDistance, "k_landmark"),
                          "L2-nearest nodes of a novel position (landmark extension)", low=1)
     stages: list = _f(("data", "graph", "neural", "evaluate"), "stages to run: data alone "

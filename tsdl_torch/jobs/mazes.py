@@ -151,12 +151,12 @@ def graph_of(cfg, tr, folder, stage, name):
     if path.exists():
         return load(path)
     with stage(f"{name}graph"):
-        eps = cfg.epsilon if cfg.epsilon is not None else mazes.EPSILON[cfg.env]
-        g = TSDLGraph.build(tr, eps)
+        eps, k = neighbourhood(cfg)
+        g = TSDLGraph.build(tr, eps, n_neighbors=k)
         gd = GraphDistance(g, k_landmark=cfg.k_landmark)
     gd.save(path)
     stage.run.metrics[f"{name}graph"] = dict(nodes=g.n_nodes, edges=g.n_edges, epsilon=eps,
-                                            edges_per_node=g.n_edges / g.n_nodes)
+                                            n_neighbors=k, edges_per_node=g.n_edges / g.n_nodes)
     return gd
 
 
@@ -182,11 +182,20 @@ def network_of(cfg, gd, tr, folder, stage, name, time_limit, writer):
     return load(path, device=cfg.device)
 
 
-def isomap_of(tr, epsilon):
-    """An Isomap-style distance: the undirected graph over the states with every edge
-    (transitions and epsilon-neighbours) weighing its L2 length; shortest paths through it."""
-    g = TSDLGraph.build(tr, epsilon, weighting="l2", directed=False)
-    return GraphDistance(g)
+def neighbourhood(cfg):
+    """``(epsilon, n_neighbors)`` of the maze's graphs: the config's, else the maze's."""
+    from .. import mazes
+    eps = cfg.epsilon if cfg.epsilon is not None else mazes.EPSILON[cfg.env]
+    k = mazes.N_NEIGHBORS if cfg.n_neighbors is None else cfg.n_neighbors
+    return eps, k or None
+
+
+def isomap_of(cfg, tr):
+    """An Isomap-style distance: the undirected graph over the states, with the TSDL graph's
+    neighbourhoods and every edge (transitions too) weighing its L2 length."""
+    eps, k = neighbourhood(cfg)
+    return GraphDistance(TSDLGraph.build(tr, eps, weighting="l2", directed=False,
+                                         n_neighbors=k))
 
 
 # -- evaluation --------------------------------------------------------------------------------
@@ -312,9 +321,8 @@ def run_mazes(cfg: MazeJobConfig):
         distances["neural"] = network_of(cfg, gd, tr, run.dir, stage, "", cfg.time_limit,
                                          run.writer)
     if "evaluate" in cfg.stages:
-        epsilon = m.get("graph", {}).get("epsilon", gd.graph.params["epsilon"])
         with stage("isomap_graph"):
-            distances["isomap"] = isomap_of(tr, epsilon)
+            distances["isomap"] = isomap_of(cfg, tr)
         distances["l2"] = L2Distance()
         sets = pair_sets(cfg, tr)
         m["full"], m["full_seconds"] = compare(cfg, sets, distances, stage, "")
@@ -327,7 +335,7 @@ def run_mazes(cfg: MazeJobConfig):
             if "neural" in cfg.stages:
                 sub_d["neural"] = network_of(cfg, sgd, sub, folder, stage, "sub_",
                                              cfg.subsample_time_limit, None)
-            sub_d["isomap"] = isomap_of(sub, epsilon)
+            sub_d["isomap"] = isomap_of(cfg, sub)
             sub_d["l2"] = L2Distance()
             m["subsample"], m["subsample_seconds"] = compare(cfg, sets, sub_d, stage, "sub_")
             m["subsample_transitions"] = len(sub)

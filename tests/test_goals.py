@@ -1,0 +1,120 @@
+"""GoalReacher: acting toward a goal with any distance; OGBench's evaluation protocol."""
+import numpy as np
+import pytest
+import torch
+
+import tsdl_torch as T
+from tsdl_torch import mazes
+from tsdl_torch.goals import GoalReacher, evaluate_goals
+from conftest import make_batch
+
+
+def line_world():
+    """States 0..9 on a line; from each, action 0 goes left and action 1 right (one step)."""
+    obs, act, nxt = [], [], []
+    for x in range(10):
+        for a, dx in ((0, -1), (1, 1)):
+            obs.append([float(x)])
+            act.append(a)
+            nxt.append([float(min(9, max(0, x + dx)))])
+    return make_batch(obs, act, nxt, n_actions=2)
+
+
+@pytest.mark.parametrize("rule", ["successor", "progress"])
+def test_the_rule_heads_for_the_goal_with_every_distance(rule):
+    tr = line_world()
+    gd = T.GraphDistance(T.TSDLGraph.build(tr, 0.5))
+    for dist in (gd, T.L2Distance()):
+        pol = GoalReacher(dist, tr, k=4, rule=rule)
+        assert pol.act([3.0], [8.0]) == 1 and pol.act([3.0], [0.0]) == 0
+        assert isinstance(pol.act([3.0], [8.0]), int)
+        # a batch, one goal per row, and one goal for all rows
+        acts = pol.act(np.array([[2.0], [7.0], [5.0]]), np.array([[9.0], [1.0], [5.5]]))
+        assert acts.tolist()[:2] == [1, 0] and acts.shape == (3,)
+        np.testing.assert_array_equal(pol.act(np.array([[2.0], [4.0]]), [9.0]), [1, 1])
+
+
+def test_continuous_actions_are_copied_and_goals_cached():
+    rng = np.random.default_rng(0)
+    obs = rng.uniform(0, 10, (200, 1))
+    act = rng.uniform(-1, 1, (200, 1))
+    tr = T.Transitions(obs, act, np.zeros(200), obs + act, np.zeros(200, bool),
+                       np.zeros(200, bool))
+    pol = GoalReacher(T.L2Distance(), tr, k=8)
+    a = pol.act([5.0], [9.0])
+    assert a.shape == (1,) and a[0] > 0 and a[0] in act  # copied, pointing right
+    j = pol.choose([[5.0]], [9.0])[0]
+    np.testing.assert_array_equal(a, act[j])
+    pol.set_goal([9.0])
+    seconds = pol.goal_seconds_
+    pol.act([5.0], [9.0])  # cached: no new preparation
+    assert pol.goal_seconds_ == seconds
+    for g in np.linspace(0, 10, 12):  # the cache keeps the last `cache` goals only
+        pol.set_goal([g])
+    assert len(pol._goals) == pol.cache
+
+
+def test_horizon_scores_a_later_state_of_the_episode():
+    # one episode 0 -> 1 -> 2 -> 3 -> 4 (action 1), and a single move 0 -> 1.5 (action 0)
+    obs = [[0.0], [1.0], [2.0], [3.0], [0.0]]
+    nxt = [[1.0], [2.0], [3.0], [4.0], [1.5]]
+    tr = T.Transitions(np.array(obs), np.array([1, 1, 1, 1, 0]), np.zeros(5), np.array(nxt),
+                       np.zeros(5, bool), np.array([0, 0, 0, 1, 1], bool),
+                       episodes=np.array([0, 0, 0, 0, 1]))
+    near = GoalReacher(T.L2Distance(), tr, k=2, horizon=1)
+    far = GoalReacher(T.L2Distance(), tr, k=2, horizon=3)
+    assert near.act([0.0], [4.0]) == 0  # 1.5 beats 1.0 one step on
+    assert far.act([0.0], [4.0]) == 1  # three steps on, the episode is at 3.0
+
+
+def test_save_load_round_trip_and_bad_goals(tmp_path):
+    tr = line_world()
+    torch.manual_seed(0)
+    for dist in (T.GraphDistance(T.TSDLGraph.build(tr, 0.5)),
+                 T.QuasimetricDistance(1, latent_dim=16, hidden=16)):
+        pol = GoalReacher(dist, tr, k=3, rule="progress", horizon=2)
+        pol.save(tmp_path / "p.pt")
+        back = T.load(tmp_path / "p.pt")
+        assert isinstance(back, GoalReacher) and (back.k, back.rule, back.horizon) == (3, "progress", 2)
+        X = np.arange(10.0)[:, None] + 0.2
+        np.testing.assert_array_equal(back.act(X, [7.0]), pol.act(X, [7.0]))
+    with pytest.raises(ValueError, match="goal must have 1 features"):
+        pol.act([1.0], [1.0, 2.0])
+    with pytest.raises(ValueError, match="goal must be finite"):
+        pol.set_goal([np.nan])
+    with pytest.raises(ValueError, match="one state or one per observation"):
+        pol.act(np.zeros((3, 1)), np.zeros((2, 1)))
+    with pytest.raises(ValueError, match="rule must be one of"):
+        GoalReacher(T.L2Distance(), tr, rule="best")
+
+
+def test_a_goal_inside_a_wall_is_refused_with_what_was_given():
+    env = "pointmaze-medium-v0"
+    tr = mazes.collect_dataset(env, "navigate", 2, 50)
+    pol = GoalReacher(T.L2Distance(), tr, goal_check=mazes.goal_check(env))
+    wall = mazes.maze_layout(env).cell_to_xy(np.argwhere(mazes.maze_layout(env).maze_map)[:1])
+    with pytest.raises(ValueError, match=rf"inside a wall.*{wall[0, 0]:.1f}|"
+                                         rf"{wall[0, 0]:.1f}.*inside a wall"):
+        pol.set_goal(wall[0])
+    pol.set_goal(tr.observations[0])  # a dataset state is fine
+
+
+def test_evaluate_goals_runs_the_protocol_and_checks_its_arguments():
+    env = "pointmaze-medium-v0"
+    tr = mazes.collect_dataset(env, "navigate", 20, 300, seed=0)
+    pol = GoalReacher(T.GraphDistance(T.TSDLGraph.build(tr, 0.1)), tr, k=16)
+    state = np.random.get_state()[1].copy()
+    a = evaluate_goals(pol, env, episodes_per_task=1, seed=3, tasks=(1, 2), record=1)
+    b = evaluate_goals(pol, env, episodes_per_task=1, seed=3, tasks=(1, 2))
+    np.testing.assert_array_equal(np.random.get_state()[1], state)  # the caller's generator
+    assert a["episodes"] == 2 and 0 <= a["success"] <= 1
+    assert {k: a[k] for k in ("task1", "task2", "success")} == \
+        {k: b[k] for k in ("task1", "task2", "success")}  # the same seed, the same episodes
+    path, goal, success = a["trajectories"][1][0]
+    assert path.shape[1] == 2 and goal.shape == (2,) and success == bool(a["task1"])
+    with pytest.raises(ValueError, match="episodes_per_task"):
+        evaluate_goals(pol, env, episodes_per_task=0)
+    with pytest.raises(ValueError, match="needs evaluation tasks.*'CartPole-v1' has no"):
+        evaluate_goals(pol, "CartPole-v1", episodes_per_task=1)
+    with pytest.raises(ValueError, match="act"):
+        evaluate_goals(object(), env, episodes_per_task=1)

@@ -1,0 +1,333 @@
+"""Acting toward a goal with a learned distance, and OGBench's goal-reaching protocol.
+
+A transition-count distance is a goal-conditioned value: fewer transitions to the goal is
+better. :class:`GoalReacher` turns any :class:`~tsdl_torch.Distance` (exact, neural or L2) and
+the batch it was learned from into a policy ``act(obs, goal)`` that copies the action of a
+dataset sample near the current state; :func:`evaluate_goals` runs OGBench's evaluation
+protocol on a PointMaze (or any goal-conditioned OGBench maze).
+"""
+from __future__ import annotations
+
+import numbers
+import time
+from collections import OrderedDict
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from ._checks import check_choice, check_scalar, check_states
+from .checkpoint import (arrays, load_object, object_from_payload, object_payload, register,
+                         save_object, tensors)
+from .data import Transitions
+from .distances import Distance
+
+#: How a candidate sample is scored (lower is better): "successor" (the baseline): the distance
+#: from the state ``horizon`` transitions after it (its successor for 1) to the goal;
+#: "progress": that distance less the distance from the sample itself, i.e. how far its action
+#: carried it toward the goal (the samples that move fastest).
+RULES = ("successor", "progress")
+
+
+@register("GoalReacher")
+class GoalReacher:
+    """A goal-conditioned policy from a distance and the transitions it was learned from.
+
+    For the current state s and a goal g, the ``k`` dataset samples nearest to s in state space
+    (a KD-tree, for every distance: a query costs microseconds at a million samples) are
+    candidates; the policy copies the action ``a_j`` of the best-scored one (``rule``). A
+    continuous action is copied as it is. What a goal needs (the distance from every sample and
+    every later state to it: one search of the reversed graph, or one batched head call) is
+    computed once per goal and cached.
+
+    Parameters
+    ----------
+    distance : Distance
+    transitions : Transitions
+        Discrete or continuous actions; with ``horizon > 1`` each episode's rows in order (each
+        next observation the following row's observation), as ``collect`` and the dataset
+        readers give them.
+    k : int >= 1
+        Candidate samples per step.
+    rule : {"successor", "progress"}
+        See :data:`RULES`.
+    horizon : int >= 1
+        Score a candidate by the state this many transitions after it in its episode (its
+        successor for 1; the episode's last state where it ends sooner).
+    scale : array (d,), optional
+        Divide states by this before the candidate search (default: as given).
+    goal_check : callable, optional
+        ``goal_check(goals)`` raises ``ValueError`` for goals that cannot be reached (for a
+        maze, :func:`tsdl_torch.mazes.goal_check`); it is not saved with the policy.
+    cache : int >= 1
+        Goals whose precomputed distances are kept.
+
+    Attributes
+    ----------
+    goal_seconds_ : float
+        Seconds spent preparing goals so far.
+    """
+
+    def __init__(self, distance, transitions, k=16, rule="successor", horizon=1, scale=None,
+                 goal_check=None, cache=8):
+        if not isinstance(distance, Distance):
+            raise ValueError(f"distance must be a tsdl_torch Distance; got "
+                             f"{type(distance).__name__}")
+        if not isinstance(transitions, Transitions):
+            raise ValueError(f"transitions must be a Transitions batch; got "
+                             f"{type(transitions).__name__}")
+        self.distance, self.transitions = distance, transitions
+        self.k = check_scalar(k, "k", numbers.Integral, low=1)
+        self.rule = check_choice(rule, "rule", RULES)
+        self.horizon = check_scalar(horizon, "horizon", numbers.Integral, low=1)
+        self.cache = check_scalar(cache, "cache", numbers.Integral, low=1)
+        self.scale = None if scale is None else np.asarray(scale, np.float64)
+        if self.scale is not None and (self.scale.shape != (transitions.state_dim,)
+                                       or not np.all(self.scale > 0)):
+            raise ValueError(f"scale must hold {transitions.state_dim} positive numbers; got "
+                             f"{scale!r}")
+        if goal_check is not None and not callable(goal_check):
+            raise ValueError(f"goal_check must be callable; got {type(goal_check).__name__}")
+        self.goal_check = goal_check
+        self.dim = transitions.state_dim
+        tr = transitions
+        # the distinct states whose distances to a goal the scores read: the samples and the
+        # states `horizon` transitions after them
+        future = tr.next_observations[_later(tr, self.horizon)]
+        self.states_, inv = np.unique(np.concatenate([tr.observations, future]), axis=0,
+                                      return_inverse=True)
+        inv = inv.reshape(-1)
+        self._obs_row, self._future_row = inv[:len(tr)], inv[len(tr):]
+        z = tr.observations if self.scale is None else tr.observations / self.scale
+        self.tree_ = cKDTree(z)
+        self._sources = None
+        self._goals = OrderedDict()
+        self.goal_seconds_ = 0.0
+
+    def __repr__(self):
+        return (f"GoalReacher({self.distance!r}, k={self.k}, rule={self.rule!r}, "
+                f"horizon={self.horizon})")
+
+    # -- goals ------------------------------------------------------------------------------
+    def _check_goals(self, goals, name="goal"):
+        arr = np.asarray(goals, dtype=float) if not isinstance(goals, np.ndarray) else goals
+        if arr.ndim == 1:
+            arr = arr[None]
+        G = check_states(arr, name, dim=self.dim)
+        if self.goal_check is not None:
+            self.goal_check(G)
+        return G
+
+    def set_goal(self, goal):
+        """Prepare (and cache) what acting toward ``goal`` ``(d,)`` needs; returns ``self``."""
+        G = self._check_goals(goal)
+        if len(G) != 1:
+            raise ValueError(f"goal must be one state of shape ({self.dim},); got shape "
+                             f"{np.shape(goal)}")
+        self._scores(G[0])
+        return self
+
+    def _scores(self, g):
+        """The score of every sample toward goal ``g`` (cached per goal)."""
+        key = g.tobytes()
+        if key in self._goals:
+            self._goals.move_to_end(key)
+            return self._goals[key]
+        t0 = time.perf_counter()
+        if self._sources is None:
+            self._sources = self.distance.sources(self.states_)
+        d = self._sources.to(g[None])[:, 0]
+        score = d[self._future_row]
+        if self.rule == "progress":
+            with np.errstate(invalid="ignore"):  # inf - inf: neither reaches the goal
+                score = score - d[self._obs_row]
+            score = np.where(np.isnan(score), np.inf, score)
+        self._goals[key] = score
+        if len(self._goals) > self.cache:
+            self._goals.popitem(last=False)
+        self.goal_seconds_ += time.perf_counter() - t0
+        return score
+
+    # -- acting -----------------------------------------------------------------------------
+    def choose(self, obs, goal):
+        """The sample whose action :meth:`act` copies, for each row: ``(n,)`` sample indices.
+
+        Shape:
+            obs ``(n, d)``, goal ``(n, d)`` or ``(d,)`` -> ``(n,)``.
+        """
+        X = check_states(np.atleast_2d(obs), "obs", dim=self.dim)
+        G = self._check_goals(goal)
+        if len(G) == 1 and len(X) > 1:
+            G = np.broadcast_to(G, X.shape)
+        if len(G) != len(X):
+            raise ValueError(f"goal must be one state or one per observation ({len(X)}); got "
+                             f"{len(G)} goals")
+        k = min(self.k, self.tree_.n)
+        z = X if self.scale is None else X / self.scale
+        _, cand = self.tree_.query(z, k=k)
+        cand = cand.reshape(len(X), k)
+        out = np.empty(len(X), np.int64)
+        goals, which = np.unique(G, axis=0, return_inverse=True)
+        for gi, g in enumerate(goals):
+            rows = np.flatnonzero(which.reshape(-1) == gi)
+            s = self._scores(g)[cand[rows]]
+            # ties (and all-unreachable rows) go to the nearest candidate
+            out[rows] = cand[rows, np.argmin(s, axis=1)]
+        return out
+
+    def act(self, obs, goal):
+        """The copied action toward ``goal``.
+
+        Shape:
+            obs ``(d,)``, goal ``(d,)`` -> one action (an int, or a float array
+            ``(action_dim,)``); obs ``(n, d)`` with one goal or one per row -> ``(n,)`` or
+            ``(n, action_dim)``.
+        """
+        j = self.choose(obs, goal)
+        a = self.transitions.actions[j]
+        if np.ndim(obs) == 1:
+            return int(a[0]) if self.transitions.discrete else a[0].copy()
+        return a
+
+    __call__ = act
+
+    # -- files ------------------------------------------------------------------------------
+    def save(self, path):
+        """Write the policy (its distance, the transitions and its parameters) to one file."""
+        save_object(self, path)
+
+    @classmethod
+    def load(cls, path, device=None):
+        return load_object(cls, path, device)
+
+    def _payload(self):
+        tr = self.transitions
+        batch = dict(observations=tr.observations, actions=tr.actions, rewards=tr.rewards,
+                     next_observations=tr.next_observations, terminated=tr.terminated,
+                     truncated=tr.truncated, n_actions=tr.n_actions, episodes=tr.episodes)
+        return dict(distance=object_payload(self.distance, "the GoalReacher's distance"),
+                    transitions=tensors(batch), scale=tensors(self.scale),
+                    params=dict(k=self.k, rule=self.rule, horizon=self.horizon,
+                                cache=self.cache))
+
+    @classmethod
+    def _from_payload(cls, data, device=None):
+        b = arrays(data["transitions"])
+        n_actions, episodes = b.pop("n_actions"), b.pop("episodes")
+        tr = Transitions(**b, n_actions=n_actions, episodes=episodes)
+        return cls(object_from_payload(data["distance"], device), tr,
+                   scale=arrays(data["scale"]), **data["params"])
+
+
+def _later(tr, horizon):
+    """For each row, the row whose next observation is ``horizon`` transitions after the row's
+    observation in its episode (``horizon - 1`` rows on, or the last row of its chained run)."""
+    n = len(tr)
+    if horizon == 1:
+        return np.arange(n)
+    # rows i and i + 1 chain when i + 1's observation is i's next one, in one episode
+    chain = np.all(tr.next_observations[:-1] == tr.observations[1:], axis=1)
+    if tr.episodes is not None:
+        chain &= tr.episodes[:-1] == tr.episodes[1:]
+    chain &= ~(tr.terminated | tr.truncated)[:-1]
+    breaks = np.r_[np.flatnonzero(~chain), n - 1]  # the last row of each chained run
+    run_end = breaks[np.searchsorted(breaks, np.arange(n))]
+    return np.minimum(np.arange(n) + horizon - 1, run_end)
+
+
+# -- OGBench's evaluation protocol ------------------------------------------------------------
+def _check_maze_env(env, env_name):
+    """What ``evaluate_goals`` needs of an env: OGBench's evaluation tasks."""
+    base = env.unwrapped
+    missing = [a for a in ("task_infos", "num_tasks") if not hasattr(base, a)]
+    if missing:
+        raise ValueError(f"env_name must be a goal-conditioned OGBench maze (it needs "
+                         f"evaluation tasks: reset(options=dict(task_id=i)) and info['goal']); "
+                         f"{env_name!r} has no {', '.join(missing)}")
+
+
+def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 2, 3, 4, 5),
+                   progress=False, record=0):
+    """OGBench's goal-reaching evaluation of ``policy`` (anything with ``act(obs, goal)``).
+
+    For each evaluation task ``i`` (``env.reset(options=dict(task_id=i))``, the goal in
+    ``info["goal"]``) ``episodes_per_task`` episodes run to the environment's limit (1000
+    steps in the PointMazes); an episode succeeds if ``info["success"]`` is set at any step (it
+    then ends). ``seed`` seeds the first reset and numpy's global generator too, since OGBench
+    draws the reset noise from it; the caller's global state is restored afterwards.
+
+    Returns
+    -------
+    dict
+        ``success`` (mean over all episodes, in [0, 1]), ``task1`` ... ``task5`` (each task's),
+        ``steps_to_success`` (mean over the successful episodes; per task in
+        ``task<i>_steps``), ``episodes``, ``seconds``, ``seconds_per_step``, and with
+        ``record`` the first ``record`` trajectories of each task (``trajectories``: task ->
+        list of (positions, goal, success)).
+    """
+    import gymnasium as gym
+
+    from ._extras import require
+    require("ogbench", "evaluate_goals")  # registers the OGBench environments
+    check_scalar(episodes_per_task, "episodes_per_task", numbers.Integral, low=1)
+    check_scalar(seed, "seed", numbers.Integral, low=0)
+    act = getattr(policy, "act", None)
+    if not callable(act):
+        raise ValueError(f"policy must have act(obs, goal); got {type(policy).__name__}")
+    try:
+        env = gym.make(env_name)
+    except gym.error.Error as exc:
+        raise ValueError(f"env_name {env_name!r} is not a registered environment: {exc}") from exc
+    _check_maze_env(env, env_name)
+    for t in tasks:
+        if not 1 <= t <= env.unwrapped.num_tasks:
+            raise ValueError(f"tasks must be in 1..{env.unwrapped.num_tasks}; got {t}")
+    from tqdm.auto import tqdm
+    state = np.random.get_state()
+    np.random.seed(seed)
+    out, trajectories, total_steps = {}, {}, 0
+    t_start = time.perf_counter()
+    try:
+        first = True
+        bar = tqdm(total=len(tasks) * episodes_per_task, desc=f"goals {env_name}",
+                   disable=not progress, leave=False)
+        for task in tasks:
+            wins, steps_to = [], []
+            for ep in range(episodes_per_task):
+                kw = dict(seed=seed) if first else {}
+                first = False
+                obs, info = env.reset(options=dict(task_id=task), **kw)
+                goal = np.asarray(info["goal"], np.float64)
+                path, success, steps = [obs], False, 0
+                done = False
+                while not done:
+                    obs, _, term, trunc, info = env.step(act(obs, goal))
+                    steps += 1
+                    if len(trajectories.get(task, ())) < record:
+                        path.append(obs)
+                    if info.get("success"):
+                        success = True
+                    done = term or trunc or success
+                total_steps += steps
+                wins.append(success)
+                if success:
+                    steps_to.append(steps)
+                if len(trajectories.setdefault(task, [])) < record:
+                    trajectories[task].append((np.asarray(path), goal, success))
+                bar.update(1)
+            out[f"task{task}"] = float(np.mean(wins))
+            out[f"task{task}_steps"] = float(np.mean(steps_to)) if steps_to else float("nan")
+        bar.close()
+    finally:
+        np.random.set_state(state)
+        env.close()
+    seconds = time.perf_counter() - t_start
+    succ = [out[f"task{t}"] for t in tasks]
+    all_steps = [out[f"task{t}_steps"] * out[f"task{t}"] * episodes_per_task for t in tasks
+                 if out[f"task{t}"] > 0]
+    n_succ = sum(out[f"task{t}"] * episodes_per_task for t in tasks)
+    out.update(success=float(np.mean(succ)), episodes=len(tasks) * episodes_per_task,
+               steps_to_success=float(sum(all_steps) / n_succ) if n_succ else float("nan"),
+               seconds=seconds, seconds_per_step=seconds / max(1, total_steps))
+    if record:
+        out["trajectories"] = trajectories
+    return out
