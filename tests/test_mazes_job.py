@@ -51,6 +51,26 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     m2 = json.loads((tmp_path / "results" / f"{name}.json").read_text())
     np.testing.assert_equal(m2["full"], m["full"])  # the same pairs, the same distances
 
+    # the goal job reuses them: nothing refitted, one row per distance
+    from train import goals
+    assert goals.main(args + ["episodes_per_task=1", "record=1"]) == 0
+    assert ((run / "model.pt").stat().st_mtime_ns, (run / "graph.pt").stat().st_mtime_ns) == before
+    import csv
+    rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
+    assert [r["distance"] for r in rows] == ["exact", "neural"]
+    assert all(0 <= float(r["success"]) <= 1 for r in rows)
+    assert (tmp_path / "results" / f"{name}_goals.png").exists()
+    assert json.loads((run / "goals" / "goals.json").read_text()).keys() == {"exact", "neural"}
+    assert goals.main(args + ["episodes_per_task=1", "record=0"]) == 0  # rows replaced
+    assert len(list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))) == 2
+
+
+def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):
+    from train import goals
+    monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
+    with pytest.raises(ValueError, match="run python -m train.mazes with the same config"):
+        goals.main(TINY + [f"run_root={tmp_path / 'runs'}"])
+
 
 def test_maze_job_rejects_unknown_mazes(capsys):
     with pytest.raises(SystemExit):

@@ -14,6 +14,8 @@ from ..distances import GraphDistance
 from ..dknn import AGGREGATIONS, DkNN
 from ..envs import DOMAINS, THESIS_EPSILON
 from ..graph import WEIGHTINGS, TSDLGraph
+from ..goals import RULES as GOAL_RULES
+from ..goals import GoalReacher
 from ..quasimetric import HEADS, QuasimetricDistance, TrainConfig
 
 _EPSILON_HELP = ("radius of the epsilon-neighbourhoods (Algorithm 1); default: the thesis's for "
@@ -173,4 +175,22 @@ class MazeJobConfig(QuasimetricJobConfig):
     dknn_test_episodes: int = _f(0, "unused here (DkNN needs discrete actions)", low=0)
     run_name: Optional[str] = _f(None, "run folder name (default: <dataset>__mazes__<seed>, "
                                  "so that running the job again resumes it)")
+
+
+@dataclass
+class GoalJobConfig(MazeJobConfig):
+    """The goal-reaching job: GoalReacher on the graph and network that the PointMaze job saved
+    for this config, under OGBench's evaluation protocol (tsdl_torch.jobs.goals). It reads the
+    same YAML as ``train.mazes`` and needs its run folder."""
+
+    distances: list = _f(("exact", "neural"), "distances to act with", choices=(
+        "exact", "neural", "l2"))
+    episodes_per_task: int = _f(50, "evaluation episodes per task (OGBench: 50)", low=1)
+    goal_seed: int = _f(0, "seed of the evaluation episodes", low=0)
+    goal_k: int = _f(default_of(GoalReacher, "k"), "candidate samples per step", low=1)
+    rule: str = _f(default_of(GoalReacher, "rule"), "how candidates are scored",
+                   choices=GOAL_RULES)
+    horizon: int = _f(default_of(GoalReacher, "horizon"), "transitions after a candidate whose "
+                      "state is scored", low=1)
+    record: int = _f(2, "trajectories per task drawn over the maze", low=0)
 
