@@ -50,7 +50,7 @@ def test_default_run_folder_name(tmp_path):
     (["k=0"], "'k' must be >= 1; got 0"),
     (["gamma=1.0"], "'gamma' must be < 1.0; got 1.0"),
     (["k=five"], "'k' must be of type int"),
-    (["weighting=heat"], r"'weighting' must be one of \['proportional', 'binary'\]"),
+    (["weighting=heat"], r"'weighting' must be one of \['proportional', 'binary', 'l2'\]"),
     (["methods=[tsdl, ppo]"], "'methods' must be a list of one of"),
     (["epsilonn=0.1"], "unknown config key 'epsilonn'"),
     (["k"], "must have the form key=value"),

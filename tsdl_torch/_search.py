@@ -64,15 +64,21 @@ def _pop(hd, hn, size):
 
 
 @njit
-def _search(src, indptr, indices, weights, tptr, tidx, k, dist, done, touched, hd, hn,
-            out_d, out_i):
-    """One bounded search from ``src``; fills ``out_d``/``out_i`` (length k); returns heaps."""
+def _dijkstra(starts, start_d, indptr, indices, weights, tptr, tidx, k, dist, done, touched,
+              hd, hn, out_d, out_i):
+    """One search from the nodes ``starts`` at the distances ``start_d``, stopped once ``k``
+    targets are settled; fills ``out_d``/``out_i`` (length k, in settling order, padded with
+    inf / -1) and returns the heaps."""
     n_touched = 0
-    dist[src] = 0.0
-    touched[n_touched] = src
-    n_touched += 1
     size = 0
-    hd, hn, size = _push(hd, hn, size, 0.0, src)
+    for j in range(starts.shape[0]):
+        u = starts[j]
+        if start_d[j] < dist[u]:
+            if dist[u] == np.inf:
+                touched[n_touched] = u
+                n_touched += 1
+            dist[u] = start_d[j]
+            hd, hn, size = _push(hd, hn, size, start_d[j], u)
     found = 0
     while size > 0 and found < k:
         d, u, size = _pop(hd, hn, size)
@@ -124,9 +130,10 @@ def bounded_knn(indptr, indices, weights, sources, tptr, tidx, k, n_chunks):
         touched = np.empty(n, np.int64)
         hd = np.empty(64, np.float64)
         hn = np.empty(64, np.int64)
+        zero = np.zeros(1)
         for s in range(c * m // n_chunks, (c + 1) * m // n_chunks):
-            hd, hn = _search(sources[s], indptr, indices, weights, tptr, tidx, k, dist, done,
-                             touched, hd, hn, out_d[s], out_i[s])
+            hd, hn = _dijkstra(sources[s:s + 1], zero, indptr, indices, weights, tptr, tidx, k,
+                               dist, done, touched, hd, hn, out_d[s], out_i[s])
     return out_d, out_i
 
 
@@ -176,50 +183,6 @@ def merge_landmarks(rows, offsets, table_d, table_i, k):
     return out_d, out_i
 
 
-@njit
-def _rows_from(indptr, indices, weights, s_nodes, s_off, col_of, n_cols, dist, done, touched,
-               hd, hn, out):
-    """One Dijkstra from several start nodes with their start distances; stops once every
-    column node is settled. Writes the distances of the columns into ``out`` (inf elsewhere)
-    and returns the heaps."""
-    n_touched = 0
-    size = 0
-    for j in range(s_nodes.shape[0]):
-        u = s_nodes[j]
-        if s_off[j] < dist[u]:
-            if dist[u] == np.inf:
-                touched[n_touched] = u
-                n_touched += 1
-            dist[u] = s_off[j]
-            hd, hn, size = _push(hd, hn, size, s_off[j], u)
-    for c in range(out.shape[0]):
-        out[c] = np.inf
-    left = n_cols
-    while size > 0 and left > 0:
-        d, u, size = _pop(hd, hn, size)
-        if done[u]:
-            continue
-        done[u] = True
-        if col_of[u] >= 0:
-            out[col_of[u]] = d
-            left -= 1
-            if left == 0:
-                break
-        for e in range(indptr[u], indptr[u + 1]):
-            v = indices[e]
-            nd = d + weights[e]
-            if nd < dist[v]:
-                if dist[v] == np.inf:
-                    touched[n_touched] = v
-                    n_touched += 1
-                dist[v] = nd
-                hd, hn, size = _push(hd, hn, size, nd, v)
-    for j in range(n_touched):
-        dist[touched[j]] = np.inf
-        done[touched[j]] = False
-    return hd, hn
-
-
 @njit(parallel=True, cache=True)
 def multi_source_rows(indptr, indices, weights, start_ptr, start_nodes, start_off, cols,
                       n_chunks):
@@ -234,9 +197,13 @@ def multi_source_rows(indptr, indices, weights, start_ptr, start_nodes, start_of
     n = indptr.shape[0] - 1
     m = start_ptr.shape[0] - 1
     n_cols = cols.shape[0]
-    col_of = np.full(n, -1, np.int64)
+    # the columns as the search's targets: node cols[c] holds target c
+    order = np.argsort(cols)
+    tptr = np.zeros(n + 1, np.int64)
     for c in range(n_cols):
-        col_of[cols[c]] = c
+        tptr[cols[c] + 1] += 1
+    for u in range(n):
+        tptr[u + 1] += tptr[u]
     out = np.empty((m, n_cols), np.float64)
     n_chunks = max(1, min(m, n_chunks))
     for c in prange(n_chunks):
@@ -245,8 +212,15 @@ def multi_source_rows(indptr, indices, weights, start_ptr, start_nodes, start_of
         touched = np.empty(n, np.int64)
         hd = np.empty(64, np.float64)
         hn = np.empty(64, np.int64)
+        found_d = np.empty(n_cols, np.float64)
+        found_i = np.empty(n_cols, np.int64)
         for q in range(c * m // n_chunks, (c + 1) * m // n_chunks):
             lo, hi = start_ptr[q], start_ptr[q + 1]
-            hd, hn = _rows_from(indptr, indices, weights, start_nodes[lo:hi], start_off[lo:hi],
-                                col_of, n_cols, dist, done, touched, hd, hn, out[q])
+            hd, hn = _dijkstra(start_nodes[lo:hi], start_off[lo:hi], indptr, indices, weights,
+                               tptr, order, n_cols, dist, done, touched, hd, hn, found_d, found_i)
+            out[q] = np.inf  # the columns never settled are unreachable
+            for f in range(n_cols):
+                if found_i[f] < 0:
+                    break
+                out[q, found_i[f]] = found_d[f]
     return out

@@ -128,6 +128,20 @@ class Transitions:
         arrays = {f: arrays[f] for f in _FIELDS}
         return cls(**arrays, n_actions=n_actions, episodes=episodes)
 
+    def _payload(self):
+        """The batch as plain data for a checkpoint (the objects that embed it: DkNN,
+        GoalReacher)."""
+        from .checkpoint import tensors
+        return tensors(dict({f: getattr(self, f) for f in _FIELDS}, n_actions=self.n_actions,
+                            episodes=self.episodes))
+
+    @classmethod
+    def _from_payload(cls, data):
+        from .checkpoint import arrays
+        b = arrays(data)
+        n_actions, episodes = b.pop("n_actions"), b.pop("episodes")
+        return cls(**b, n_actions=n_actions, episodes=episodes)
+
     # The format code lives in tsdl_torch.formats, imported on use: minari (and h5py) load only
     # when a Minari dataset is read or written.
 

@@ -16,7 +16,6 @@ import numbers
 
 import numba
 import numpy as np
-from scipy.sparse.csgraph import dijkstra
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 

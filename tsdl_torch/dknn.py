@@ -270,10 +270,6 @@ class DkNN:
         return load_object(cls, path, device)
 
     def _payload(self):
-        tr = self.transitions
-        batch = dict(observations=tr.observations, actions=tr.actions, rewards=tr.rewards,
-                     next_observations=tr.next_observations, terminated=tr.terminated,
-                     truncated=tr.truncated, n_actions=tr.n_actions, episodes=tr.episodes)
         fitted = dict(q=self.q_, neighbors=self.neighbors_, neighbor_dist=self.neighbor_dist_,
                       residuals=np.asarray(self.residuals_), n_iter=self.n_iter_,
                       converged=self.converged_, timings=dict(self.timings_),
@@ -282,13 +278,11 @@ class DkNN:
                                 max_iter=self.max_iter, q_init=self.q_init,
                                 aggregation=self.aggregation),
                     distance=object_payload(self.distance, "the DkNN's distance"),
-                    transitions=tensors(batch), fitted=tensors(fitted))
+                    transitions=self.transitions._payload(), fitted=tensors(fitted))
 
     @classmethod
     def _from_payload(cls, data, device=None):
-        b = arrays(data["transitions"])
-        n_actions, episodes = b.pop("n_actions"), b.pop("episodes")
-        tr = Transitions(**b, n_actions=n_actions, episodes=episodes)
+        tr = Transitions._from_payload(data["transitions"])
         model = cls(object_from_payload(data["distance"], device), tr, **data["params"])
         f = arrays(data["fitted"])
         model._index_states()

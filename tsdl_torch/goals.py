@@ -200,20 +200,14 @@ class GoalReacher:
         return load_object(cls, path, device)
 
     def _payload(self):
-        tr = self.transitions
-        batch = dict(observations=tr.observations, actions=tr.actions, rewards=tr.rewards,
-                     next_observations=tr.next_observations, terminated=tr.terminated,
-                     truncated=tr.truncated, n_actions=tr.n_actions, episodes=tr.episodes)
         return dict(distance=object_payload(self.distance, "the GoalReacher's distance"),
-                    transitions=tensors(batch), scale=tensors(self.scale),
+                    transitions=self.transitions._payload(), scale=tensors(self.scale),
                     params=dict(k=self.k, rule=self.rule, horizon=self.horizon,
                                 cache=self.cache))
 
     @classmethod
     def _from_payload(cls, data, device=None):
-        b = arrays(data["transitions"])
-        n_actions, episodes = b.pop("n_actions"), b.pop("episodes")
-        tr = Transitions(**b, n_actions=n_actions, episodes=episodes)
+        tr = Transitions._from_payload(data["transitions"])
         return cls(object_from_payload(data["distance"], device), tr,
                    scale=arrays(data["scale"]), **data["params"])
 

@@ -146,7 +146,6 @@ def subsample(tr, fraction, seed):
 # -- graph and network -------------------------------------------------------------------------
 def graph_of(cfg, tr, folder, stage, name):
     """The GraphDistance of ``tr`` (``folder/graph.pt``, built once)."""
-    from .. import mazes
     path = folder / "graph.pt"
     if path.exists():
         return load(path)
