@@ -773,8 +773,8 @@ _GIANT_NAVIGATE = (500, 2001)
 #: The recommended epsilon of each maze, in raw xy units, for the 1M-transition datasets of
 #: either type, with :data:`N_NEIGHBORS` (the sweep against the truth that chose them,
 #: ``bench/maze_epsilon.py``: docs/datasets.md).
-EPSILON = {"pointmaze-medium-v0": 0.02, "pointmaze-large-v0": 0.02,
-           "pointmaze-giant-v0": 0.02, "pointmaze-teleport-v0": 0.02}
+EPSILON = {"pointmaze-medium-v0": 0.01, "pointmaze-large-v0": 0.01,
+           "pointmaze-giant-v0": 0.01, "pointmaze-teleport-v0": 0.01}
 #: The k-nearest neighbourhood added to the epsilon-ball (``TSDLGraph.build(n_neighbors=)``):
 #: without it, states along the walls, where the oracle's data is thin, have no edges into them.
 N_NEIGHBORS = 8

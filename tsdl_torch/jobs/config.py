@@ -190,7 +190,10 @@ class GoalJobConfig(MazeJobConfig):
     goal_k: int = _f(default_of(GoalReacher, "k"), "candidate samples per step", low=1)
     rule: str = _f(default_of(GoalReacher, "rule"), "how candidates are scored",
                    choices=GOAL_RULES)
-    horizon: int = _f(default_of(GoalReacher, "horizon"), "transitions after a candidate whose "
-                      "state is scored", low=1)
+    # override of GoalReacher's horizon (1, the baseline rule): scoring the state five
+    # transitions on reached 1.00 on medium navigate where the baseline reached 0.94
+    # (bench/goal_variants.py, docs/goals.md)
+    horizon: int = _f(5, "override: transitions after a candidate whose state is scored",
+                      low=1)
     record: int = _f(2, "trajectories per task drawn over the maze", low=0)
 

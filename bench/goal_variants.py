@@ -1,0 +1,59 @@
+"""Benchmark: GoalReacher's rules against each other on OGBench's PointMaze tasks.
+
+    python bench/goal_variants.py --config configs/pointmaze_medium_navigate.yaml
+        [--distance exact] [--episodes 10] [--variants successor:16:1 progress:64:1 ...]
+
+Each variant is ``rule:k:horizon``. The distance is the one ``python -m train.mazes`` saved for
+the config (``exact``: graph.pt, ``neural``: model.pt; ``l2``: plain L2). For each variant:
+the success over the five tasks (``--episodes`` a task, the same episodes for every variant),
+each task's, the mean steps to success, and the milliseconds a step.
+"""
+import argparse
+import time
+
+import tsdl_torch as T
+from tsdl_torch.config import load_config
+from tsdl_torch.jobs.config import GoalJobConfig
+from tsdl_torch.jobs.goals import policies
+from tsdl_torch.jobs.mazes import dataset_files
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    p.add_argument("--config", required=True, help="a PointMaze config (train.mazes ran on it)")
+    p.add_argument("--distance", default="exact", choices=("exact", "neural", "l2"))
+    p.add_argument("--episodes", type=int, default=10, help="episodes per task")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--variants", nargs="+", default=[
+        "successor:16:1", "progress:16:1", "successor:64:1", "progress:64:1",
+        "successor:16:5", "progress:64:5"], help="rule:k:horizon")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
+    a = p.parse_args()
+    cfg = load_config(GoalJobConfig, a.config, a.overrides)
+    T.set_threads(cfg.threads)
+    _, train, _, _ = dataset_files(cfg)
+    tr = T.Transitions.from_ogbench(train)
+    from pathlib import Path
+    from tsdl_torch import mazes
+    run = Path(cfg.run_root) / (cfg.run_name or
+                                f"{mazes.dataset_name(cfg.env, cfg.dataset_type)}__mazes__"
+                                f"{cfg.seed}")
+    cfg.distances = [a.distance]
+    base = policies(cfg, tr, run)[a.distance]
+    print(f"{train.name}, {a.distance} distance, {a.episodes} episodes a task")
+    print(f"{'rule':>10} {'k':>4} {'horizon':>7} {'success':>8}   tasks 1-5            "
+          f"{'steps':>6} {'ms/step':>8}")
+    for v in a.variants:
+        rule, k, horizon = v.split(":")
+        policy = T.GoalReacher(base.distance, tr, k=int(k), rule=rule, horizon=int(horizon),
+                               goal_check=base.goal_check)
+        t0 = time.perf_counter()
+        r = T.evaluate_goals(policy, cfg.env, a.episodes, a.seed)
+        tasks = " ".join(f"{r[f'task{i}']:.2f}" for i in range(1, 6))
+        print(f"{rule:>10} {k:>4} {horizon:>7} {r['success']:>8.3f}   {tasks}   "
+              f"{r['steps_to_success']:>6.0f} {1000 * r['seconds_per_step']:>8.2f}"
+              f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
+
+
+if __name__ == "__main__":
+    main()
