@@ -3,17 +3,23 @@
 Acts toward OGBench's five evaluation goals with a GoalReacher on the exact graph and on the
 neural quasimetric that ``python -m train.mazes`` saved for the same config (nothing is
 refitted), 50 episodes a task, and writes TensorBoard events, ``results/pointmaze/goals.csv``
-and a picture of a few trajectories.
+and a picture of a few trajectories. ``--report`` writes ``results/pointmaze/goals.md`` (every
+row of goals.csv beside the published methods).
 """
 import sys
 
 from tsdl_torch.config import parse_args
 from tsdl_torch.jobs.config import GoalJobConfig
-from tsdl_torch.jobs.goals import run_goals
+from tsdl_torch.jobs.goals import run_goals, write_report
 
 
 def main(argv=None):
-    cfg = parse_args(GoalJobConfig, argv, description=__doc__)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    report = "--report" in argv
+    cfg = parse_args(GoalJobConfig, [a for a in argv if a != "--report"], description=__doc__)
+    if report:
+        print(write_report(cfg.results_root))
+        return 0
     run_goals(cfg)
     return 0
 

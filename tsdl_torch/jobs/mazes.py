@@ -20,6 +20,7 @@ Every stage's seconds and peak memory go to ``metrics.json``, TensorBoard and
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import resource
@@ -28,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._io import write_json
+from .._io import atomic_path, write_json
 from .._threads import set_threads
 from ..checkpoint import load
 from ..config import config_dict, subconfig
@@ -369,3 +370,60 @@ def summary_table(m):
                              f"{r['scale']:.3f} | {r['median_rel_error']:.3f} | "
                              f"{r['unreachable']:.3f} |")
     return "\n".join(lines)
+
+
+# -- the report ------------------------------------------------------------------------------
+def write_report(results_root):
+    """``results_root/distances.md``: every dataset's results file as tables (the distances
+    against the truth, full and subsampled, by pair set and split; the stages' cost)."""
+    root = Path(results_root)
+    files = sorted(root.glob("pointmaze-*-v0.json"))
+    if not files:
+        raise ValueError(f"no PointMaze results in {root} (python -m train.mazes writes them)")
+    runs = {f.stem: json.loads(f.read_text()) for f in files}
+    out = ["# PointMaze: the distances against the true steps", "",
+           "Written by `python -m train.mazes --report` from `results/pointmaze/*.json`.", "",
+           "Spearman / fitted scale / median relative error after the scale (an unreachable "
+           "prediction counts as an infinite error); `unreachable`: the share of truly "
+           "reachable pairs the distance calls unreachable.", ""]
+    for fit in ("full", "subsample"):
+        out += [f"## Fitted on {'every episode' if fit == 'full' else 'a subsample'}", "",
+                "| dataset | pairs | exact | neural | isomap | l2 |", "|---|---|---|---|---|---|"]
+        for name, m in runs.items():
+            for set_name, splits in m.get(fit, {}).items():
+                cells = [_cell(splits["all"].get(d)) for d in ("exact", "neural", "isomap", "l2")]
+                out.append(f"| {name} | {set_name} | " + " | ".join(cells) + " |")
+        out.append("")
+    out += ["## Splits (fitted on every episode): near (at most two cells) and far, through a "
+            "wall and not", "", "| dataset | pairs | split | exact | neural | isomap | l2 |",
+            "|---|---|---|---|---|---|---|"]
+    for name, m in runs.items():
+        for set_name, splits in m.get("full", {}).items():
+            for split in ("near", "far", "wall", "open"):
+                cells = [_cell(splits[split].get(d)) for d in ("exact", "neural", "isomap", "l2")]
+                out.append(f"| {name} | {set_name} | {split} | " + " | ".join(cells) + " |")
+    out += ["", "## Cost (2 cores): seconds and peak memory of each stage", "",
+            "| dataset | transitions | graph: nodes, edges/node | graph s / GB | exact searches "
+            "s | neural fit s (steps) | isomap graph s |", "|---|---|---|---|---|---|---|"]
+    for name, m in runs.items():
+        st, g = m.get("stages", {}), m.get("graph", {})
+        search = sum(v["seconds"] for k, v in st.items() if k.startswith("exact_"))
+        neural = st.get("neural", {}).get("seconds", float("nan"))
+        steps = m.get("neural", {}).get("steps", "")
+        out.append(f"| {name} | {m['data']['transitions']} | {g.get('nodes', '')}, "
+                   f"{g.get('edges_per_node', float('nan')):.1f} | "
+                   f"{st.get('graph', {}).get('seconds', float('nan')):.0f} / "
+                   f"{st.get('graph', {}).get('peak_gb', float('nan')):.2f} | {search:.0f} | "
+                   f"{neural:.0f} ({steps}) | "
+                   f"{st.get('isomap_graph', {}).get('seconds', float('nan')):.0f} |")
+    path = root / "distances.md"
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(out) + "\n")
+    return path
+
+
+def _cell(r):
+    if r is None:
+        return ""
+    return (f"{r['spearman']:.3f} / {r['scale']:.2f} / {r['median_rel_error']:.3f}"
+            + (f" ({r['unreachable']:.3f} unr.)" if r["unreachable"] else ""))
