@@ -20,11 +20,11 @@ def missing(module):
 
 def require(module, what):
     """Import ``module``; if it is not installed, raise ``ImportError`` saying that ``what``
-    needs it and which extra brings it."""
+    cannot run without it and which extra brings it."""
     try:
         return importlib.import_module(module)
     except ImportError as exc:
         extra = EXTRAS.get(module.split(".")[0])
         hint = (f"pip install 'tsdl_torch[{extra}]'" if extra else f"pip install {module}")
-        raise ImportError(f"{what} needs {module.split('.')[0]}, which is not installed: {hint}"
-                          ) from exc
+        raise ImportError(f"{what} cannot run without {module.split('.')[0]}, which is not "
+                          f"installed: {hint}") from exc
