@@ -24,14 +24,21 @@ class LatentIndex(NeighborIndex):
         # the candidate space: the principal axes of the target latents that hold all but 1e-4
         # of their variance (a trained encoder's latents are nearly flat), so a query reads a
         # few MB instead of the whole latent table
-        self._mean = self.latents_.mean(0) if len(targets) else np.zeros(self.latents_.shape[1])
-        centred = self.latents_ - self._mean
-        w, V = np.linalg.eigh(centred.T @ centred)
+        Z = self.latents_
+        self._mean = Z.mean(0) if len(targets) else np.zeros(Z.shape[1])
+        # the scatter matrix and the projection in chunks: no centred copy of a table that
+        # holds a million latents
+        chunks = range(0, len(Z), 65536)
+        scatter = sum((Z[i:i + 65536] - self._mean).T @ (Z[i:i + 65536] - self._mean)
+                      for i in chunks) if len(Z) else np.zeros((Z.shape[1],) * 2)
+        w, V = np.linalg.eigh(scatter)
         w, V = w[::-1], V[:, ::-1]
         total = w.sum()
         r = int(np.searchsorted(np.cumsum(w) / total, 1 - 1e-4) + 1) if total > 0 else 1
         self._axes = np.ascontiguousarray(V[:, :min(r, len(w))])
-        self._z = torch.as_tensor(centred @ self._axes, dtype=torch.float32, device=model.device)
+        proj = np.concatenate([(Z[i:i + 65536] - self._mean) @ self._axes for i in chunks]) \
+            if len(Z) else np.zeros((0, self._axes.shape[1]))
+        self._z = torch.as_tensor(proj, dtype=torch.float32, device=model.device)
         self._z_sq = (self._z * self._z).sum(1)
 
     def candidates(self, ZX, c, chunk_entries=1 << 24):
