@@ -91,10 +91,14 @@ class Stages:
 
 # -- data --------------------------------------------------------------------------------------
 def dataset_files(cfg):
+    """``(name, training file, validation file, chunk folder)`` of the config's dataset: OGBench's
+    file names for seed 0, ``<name>-seed<s>`` for another seed (and any recipe change leaves
+    the name alone: a new data_dir keeps them apart)."""
     from .. import mazes
     name = mazes.dataset_name(cfg.env, cfg.dataset_type)
+    stem = name if cfg.seed == 0 else f"{name}-seed{cfg.seed}"
     root = data_dir(cfg)
-    return name, root / f"{name}.npz", root / f"{name}-val.npz", root / name
+    return name, root / f"{stem}.npz", root / f"{stem}-val.npz", root / stem
 
 
 def make_dataset(cfg, progress=False):
@@ -344,13 +348,14 @@ def run_mazes(cfg: MazeJobConfig):
                                  if k in distances}, scales)
         results = Path(cfg.results_root)
         results.mkdir(parents=True, exist_ok=True)
-        fig.savefig(results / f"{name}_field.png", dpi=90)
+        stem = name if cfg.seed == 0 else f"{name}-seed{cfg.seed}"
+        fig.savefig(results / f"{stem}_field.png", dpi=90)
         run.writer.add_figure("distance_field", fig, 0)
         for set_name, splits in m["full"].items():
             for dist_name, rec in splits["all"].items():
                 run.scalar(f"{set_name}/{dist_name}_spearman", rec["spearman"])
                 run.scalar(f"{set_name}/{dist_name}_median_rel_error", rec["median_rel_error"])
-        write_json(results / f"{name}.json", {k: v for k, v in m.items() if k != "run_dir"})
+        write_json(results / f"{stem}.json", {k: v for k, v in m.items() if k != "run_dir"})
     run.finish({f"hparam/{s}_{d}_spearman": m["full"][s]["all"][d]["spearman"]
                 for s in ("dataset", "novel") for d in ("exact", "neural")
                 if "full" in m and d in m["full"][s]["all"]})
