@@ -29,6 +29,9 @@ def main():
         "successor:16:5", "progress:64:5"], help="rule:k:horizon")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
     a = p.parse_args()
+    # argparse hands overrides written after --variants to --variants: give them back
+    a.overrides += [v for v in a.variants if "=" in v]
+    a.variants = [v for v in a.variants if "=" not in v]
     cfg = load_config(GoalJobConfig, a.config, a.overrides)
     T.set_threads(cfg.threads)
     _, train, _, _ = dataset_files(cfg)
