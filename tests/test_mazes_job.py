@@ -68,7 +68,8 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     distances = (tmp_path / "results" / "distances.md").read_text()
     assert f"| {name} | novel |" in distances and "## Cost" in distances
     report = (tmp_path / "results" / "goals.md").read_text()
-    assert f"| {name} | exact (successor, 16, 5) |" in report and "| 82 |" in report  # QRL
+    assert f"| {name} | exact (successor, 16, 20) |" in report and "| 82 |" in report  # QRL
+    assert f"| {name} | neural (successor, 16, 50) |" in report
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):

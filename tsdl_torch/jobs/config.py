@@ -190,10 +190,12 @@ class GoalJobConfig(MazeJobConfig):
     goal_k: int = _f(default_of(GoalReacher, "k"), "candidate samples per step", low=1)
     rule: str = _f(default_of(GoalReacher, "rule"), "how candidates are scored",
                    choices=GOAL_RULES)
-    # override of GoalReacher's horizon (1, the baseline rule): scoring the state five
-    # transitions on reached 1.00 on medium navigate where the baseline reached 0.94
-    # (bench/goal_variants.py, docs/goals.md)
-    horizon: int = _f(5, "override: transitions after a candidate whose state is scored",
+    # overrides of GoalReacher's horizon (1, the baseline rule), by distance: medium navigate,
+    # 10 episodes a task (bench/goal_variants.py, docs/goals.md): the exact distance reached
+    # 0.94 at 1, 1.00 at 5 and 20, 0.82 at 50; the network 0.62 at 5, 0.86 at 20, 0.92 at 50
+    horizon: int = _f(20, "override: transitions after a candidate whose state is scored",
                       low=1)
+    neural_horizon: int = _f(50, "override: the horizon of the neural distance's policy (its "
+                             "near differences are noisier, so it looks further)", low=1)
     record: int = _f(2, "trajectories per task drawn over the maze", low=0)
 

@@ -42,7 +42,8 @@ def policies(cfg, tr, run_dir):
                 raise ValueError(f"the goal job needs {path}: run python -m train.mazes with "
                                  f"the same config first")
             dist = load(path, device=cfg.device)
-        made[name] = GoalReacher(dist, tr, k=cfg.goal_k, rule=cfg.rule, horizon=cfg.horizon,
+        made[name] = GoalReacher(dist, tr, k=cfg.goal_k, rule=cfg.rule,
+                                 horizon=cfg.neural_horizon if name == "neural" else cfg.horizon,
                                  goal_check=mazes.goal_check(cfg.env))
     return made
 
@@ -115,7 +116,7 @@ def run_goals(cfg: GoalJobConfig):
     write_json(run.dir / "goals.json", out)
     append_rows(results / "goals.csv", [
         dict(dataset=name, seed=cfg.seed, distance=d, rule=cfg.rule, k=cfg.goal_k,
-             horizon=cfg.horizon,
+             horizon=cfg.neural_horizon if d == "neural" else cfg.horizon,
              goal_seed=cfg.goal_seed, episodes_per_task=cfg.episodes_per_task,
              ms_per_step=1000 * r["seconds_per_step"],
              **{k: r[k] for k in _CSV if k in r}) for d, r in out.items()])
