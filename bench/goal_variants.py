@@ -7,6 +7,10 @@ Each variant is ``rule:k:horizon``. The distance is the one ``python -m train.ma
 the config (``exact``: graph.pt, ``neural``: model.pt; ``l2``: plain L2). For each variant:
 the success over the five tasks (``--episodes`` a task, the same episodes for every variant),
 each task's, the mean steps to success, and the milliseconds a step.
+
+``--walk STEP`` (the teleport maze): drop the transitions that move farther than STEP (the
+teleports' random jumps) and act on the exact graph rebuilt without them, so that the policy
+walks instead of betting on where a teleporter throws it.
 """
 import argparse
 import time
@@ -27,6 +31,8 @@ def main():
     p.add_argument("--variants", nargs="+", default=[
         "successor:16:1", "progress:16:1", "successor:64:1", "progress:64:1",
         "successor:16:5", "progress:64:5"], help="rule:k:horizon")
+    p.add_argument("--walk", type=float, metavar="STEP",
+                   help="drop transitions longer than STEP and rebuild the exact graph")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
     a = p.parse_args()
     # argparse hands overrides written after --variants to --variants: give them back
@@ -42,7 +48,18 @@ def main():
                                 f"{mazes.dataset_name(cfg.env, cfg.dataset_type)}__mazes__"
                                 f"{cfg.seed}")
     cfg.distances = [a.distance]
-    base = policies(cfg, tr, run)[a.distance]
+    if a.walk is not None:
+        import numpy as np
+        from tsdl_torch.jobs.mazes import neighbourhood
+        step = np.abs(tr.next_observations - tr.observations).max(1)
+        print(f"--walk {a.walk}: dropped {int((step > a.walk).sum())} of {len(tr)} transitions")
+        tr = tr.subset(step <= a.walk)
+        eps, k = neighbourhood(cfg)
+        base = T.GoalReacher(T.GraphDistance(T.TSDLGraph.build(tr, eps, n_neighbors=k)), tr,
+                             goal_check=mazes.goal_check(cfg.env))
+        a.distance = f"exact, walking (steps <= {a.walk})"
+    else:
+        base = policies(cfg, tr, run)[a.distance]
     print(f"{train.name}, {a.distance} distance, {a.episodes} episodes a task")
     print(f"{'rule':>10} {'k':>4} {'horizon':>7} {'success':>8}   tasks 1-5            "
           f"{'steps':>6} {'ms/step':>8}")
