@@ -773,8 +773,12 @@ _GIANT_NAVIGATE = (500, 2001)
 #: The recommended epsilon of each maze, in raw xy units, for the 1M-transition datasets of
 #: either type, with :data:`N_NEIGHBORS` (the sweep against the truth that chose them,
 #: ``bench/maze_epsilon.py``: docs/datasets.md).
+#: Teleport's is smaller: one teleport exit is a walled-in cell that an episode never leaves
+#: (367 of the 1,000 navigate episodes end there), so a quarter of the states crowd one cell,
+#: where 0.01 gives about 1,000 neighbours each (out of memory at 1M states); 0.002 gives the
+#: maze about the others' mean ball (9 neighbours).
 EPSILON = {"pointmaze-medium-v0": 0.01, "pointmaze-large-v0": 0.01,
-           "pointmaze-giant-v0": 0.01, "pointmaze-teleport-v0": 0.01}
+           "pointmaze-giant-v0": 0.01, "pointmaze-teleport-v0": 0.002}
 #: The k-nearest neighbourhood added to the epsilon-ball (``TSDLGraph.build(n_neighbors=)``):
 #: without it, states along the walls, where the oracle's data is thin, have no edges into them.
 N_NEIGHBORS = 8
