@@ -50,6 +50,9 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert ((run / "model.pt").stat().st_mtime_ns, (run / "graph.pt").stat().st_mtime_ns) == before
     m2 = json.loads((tmp_path / "results" / f"{name}.json").read_text())
     np.testing.assert_equal(m2["full"], m["full"])  # the same pairs, the same distances
+    # ... and keeps the records of the stages it reused
+    assert m2["stages"]["graph"] == m["stages"]["graph"] and m2["graph"] == m["graph"]
+    assert m2["stages"]["neural"] == m["stages"]["neural"]
 
     # the goal job reuses them: nothing refitted, one row per distance
     from train import goals

@@ -309,6 +309,9 @@ def run_mazes(cfg: MazeJobConfig):
     if cfg.run_name is None:  # a fixed name: running the job again resumes it
         cfg.run_name = f"{name}__mazes__{cfg.seed}"
     run = Run(cfg, name, "mazes")
+    earlier = run.dir / "metrics.json"
+    if earlier.exists():  # a resumed run keeps the records of the stages it reuses
+        run.metrics.update(json.loads(earlier.read_text()))
     stage = Stages(run)
     m = run.metrics
     m.update(run_dir=str(run.dir), dataset=name)
@@ -413,13 +416,13 @@ def write_report(results_root):
     for name, m in runs.items():
         st, g = m.get("stages", {}), m.get("graph", {})
         search = sum(v["seconds"] for k, v in st.items() if k.startswith("exact_"))
-        neural = st.get("neural", {}).get("seconds", float("nan"))
-        steps = m.get("neural", {}).get("steps", "")
-        out.append(f"| {name} | {m['data']['transitions']} | {g.get('nodes', '')}, "
-                   f"{g.get('edges_per_node', float('nan')):.1f} | "
-                   f"{st.get('graph', {}).get('seconds', float('nan')):.0f} / "
-                   f"{st.get('graph', {}).get('peak_gb', float('nan')):.2f} | {search:.0f} | "
-                   f"{neural:.0f} ({steps}) | "
+        neural = (f"{st['neural']['seconds']:.0f} ({m['neural']['steps']})" if "neural" in st
+                  else "not fitted")
+        graph = st.get("graph")
+        out.append(f"| {name} | {m['data']['transitions']} | "
+                   + (f"{g['nodes']}, {g['edges_per_node']:.1f}" if g else "") + " | "
+                   + (f"{graph['seconds']:.0f} / {graph['peak_gb']:.2f}" if graph else "")
+                   + f" | {search:.0f} | {neural} | "
                    f"{st.get('isomap_graph', {}).get('seconds', float('nan')):.0f} |")
     path = root / "distances.md"
     with atomic_path(path) as tmp:
