@@ -52,6 +52,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     np.testing.assert_equal(m2["full"], m["full"])  # the same pairs, the same distances
     # ... and keeps the records of the stages it reused
     assert m2["stages"]["graph"] == m["stages"]["graph"] and m2["graph"] == m["graph"]
+    assert m2["stages"]["data"] == m["stages"]["data"]  # the collection's, not a reload's
     assert m2["stages"]["neural"] == m["stages"]["neural"]
 
     # the goal job reuses them: nothing refitted, one row per distance

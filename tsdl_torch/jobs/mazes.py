@@ -315,7 +315,9 @@ def run_mazes(cfg: MazeJobConfig):
     stage = Stages(run)
     m = run.metrics
     m.update(run_dir=str(run.dir), dataset=name)
-    with stage("data"):
+    reused = all(p.exists() for p in dataset_files(cfg)[1:3])
+    # like the graph's: a reused dataset keeps the record of the run that made it
+    with contextlib.nullcontext() if reused else stage("data"):
         path = make_dataset(cfg, cfg.progress)
         tr = Transitions.from_ogbench(path)
     m["data"] = dict(path=str(path), transitions=len(tr), episodes=tr.n_episodes)
