@@ -5,7 +5,7 @@ from scipy.sparse.csgraph import dijkstra
 
 import tsdl_torch as T
 from tsdl_torch.distances import EpisodeBound
-from tsdl_torch._search import bounded_knn
+from tsdl_torch._search import bounded_knn, full_rows, multi_source_rows
 from conftest import bfs_counts, grid_batch, make_batch
 from test_graph import random_walks
 
@@ -159,6 +159,35 @@ def test_pairwise_searches_from_the_smaller_side(rng, directed):
     rep = np.repeat(g.states_[:2], 20, axis=0)
     np.testing.assert_array_equal(dist.pairwise(rep, g.states_[:3]),
                                   np.repeat(dist.pairwise(g.states_[:2], g.states_[:3]), 20, 0))
+
+
+def test_whole_graph_search_matches_the_stopped_one(rng):
+    """full_rows (one search of the whole graph a query, for columns that are most of the
+    nodes) answers as multi_source_rows and scipy, unreachable nodes and offsets included."""
+    n = 300
+    A = sp.random(n, n, density=0.01, random_state=1, format="csr")
+    A.data = rng.uniform(0.05, 1.0, A.nnz)
+    A.sort_indices()
+    csr = (A.indptr.astype(np.int64), A.indices.astype(np.int64), A.data)
+    ptr = np.array([0, 1, 4, 6])
+    starts = np.array([3, 10, 11, 250, 7, 7])
+    off = np.array([0.0, 0.2, 0.0, 0.7, 0.5, 0.1])  # a node twice: the smaller offset counts
+    for cols in (np.arange(n), np.sort(rng.choice(n, 40, replace=False))):
+        F = full_rows(*csr, ptr, starts, off, cols, 2)
+        R = multi_source_rows(*csr, ptr, starts, off, cols, 4)
+        np.testing.assert_array_equal(F, R)
+    D = dijkstra(A, directed=True)
+    np.testing.assert_allclose(F[0], D[3, cols])
+    assert np.isinf(F).any() and np.isfinite(F).any()
+    # a GraphDistance reads every node through the whole-graph search
+    batch = random_walks(rng, n_walks=10, steps=10)
+    g = T.TSDLGraph.build(batch, 0.12)
+    dist = T.GraphDistance(g)
+    Y = np.concatenate([g.states_[:2], rng.uniform(-1, 1, (2, 2))])
+    got = dist.sources(g.states_).to(Y)
+    D_all = dijkstra(g.adjacency_, directed=True)
+    np.testing.assert_allclose(got[:, :2], D_all[:, :2])
+    np.testing.assert_allclose(got, dist.pairwise(g.states_, Y))
 
 
 def test_pairwise_observed_is_exact_and_zero_on_the_diagonal(rng):

@@ -224,3 +224,93 @@ def multi_source_rows(indptr, indices, weights, start_ptr, start_nodes, start_of
                     break
                 out[q, found_i[f]] = found_d[f]
     return out
+
+
+@njit(inline="always")
+def _sift_up(heap, pos, key, i):
+    u = heap[i]
+    while i > 0:
+        p = (i - 1) >> 1
+        if key[heap[p]] <= key[u]:
+            break
+        heap[i] = heap[p]
+        pos[heap[i]] = i
+        i = p
+    heap[i] = u
+    pos[u] = i
+
+
+@njit(cache=True)
+def _full_search(indptr, indices, weights, starts, start_d, dist, heap, pos):
+    """Dijkstra from ``starts`` (at ``start_d``) over the whole graph into ``dist`` (inf where
+    unreachable), with an indexed heap: each node is in it once and a shorter path moves it
+    up, so the heap never holds more than the graph's nodes. ``dist``, ``heap`` and ``pos``
+    are scratch of length n; ``pos`` must be -1 throughout (it is left so)."""
+    dist[:] = np.inf
+    size = 0
+    for j in range(starts.shape[0]):
+        u = starts[j]
+        if start_d[j] < dist[u]:
+            dist[u] = start_d[j]
+            if pos[u] < 0:
+                heap[size] = u
+                size += 1
+                _sift_up(heap, pos, dist, size - 1)
+            else:
+                _sift_up(heap, pos, dist, pos[u])
+    while size > 0:
+        u = heap[0]
+        pos[u] = -2  # settled
+        size -= 1
+        if size > 0:  # the last leaf to the root, then down
+            last = heap[size]
+            i = 0
+            while True:
+                c = 2 * i + 1
+                if c >= size:
+                    break
+                if c + 1 < size and dist[heap[c + 1]] < dist[heap[c]]:
+                    c += 1
+                if dist[heap[c]] >= dist[last]:
+                    break
+                heap[i] = heap[c]
+                pos[heap[i]] = i
+                i = c
+            heap[i] = last
+            pos[last] = i
+        du = dist[u]
+        for e in range(indptr[u], indptr[u + 1]):
+            v = indices[e]
+            nd = du + weights[e]
+            if nd < dist[v]:
+                dist[v] = nd
+                if pos[v] == -1:
+                    heap[size] = v
+                    size += 1
+                    _sift_up(heap, pos, dist, size - 1)
+                else:
+                    _sift_up(heap, pos, dist, pos[v])
+    for u in range(dist.shape[0]):
+        pos[u] = -1
+
+
+@njit(parallel=True, cache=True)
+def full_rows(indptr, indices, weights, start_ptr, start_nodes, start_off, cols, n_threads):
+    """What :func:`multi_source_rows` returns, by searching the whole graph from each query:
+    faster when ``cols`` are most of the nodes, as when a goal's distance to every sample is
+    wanted (no targets to track, and a heap without duplicates)."""
+    n = indptr.shape[0] - 1
+    m = start_ptr.shape[0] - 1
+    out = np.empty((m, cols.shape[0]), np.float64)
+    n_threads = max(1, min(m, n_threads))
+    for c in prange(n_threads):
+        dist = np.empty(n, np.float64)
+        heap = np.empty(n, np.int64)
+        pos = np.full(n, -1, np.int64)
+        for q in range(c * m // n_threads, (c + 1) * m // n_threads):
+            lo, hi = start_ptr[q], start_ptr[q + 1]
+            _full_search(indptr, indices, weights, start_nodes[lo:hi], start_off[lo:hi], dist,
+                         heap, pos)
+            for j in range(cols.shape[0]):
+                out[q, j] = dist[cols[j]]
+    return out
