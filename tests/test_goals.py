@@ -20,7 +20,7 @@ def line_world():
     return make_batch(obs, act, nxt, n_actions=2)
 
 
-@pytest.mark.parametrize("rule", ["successor", "progress"])
+@pytest.mark.parametrize("rule", ["successor", "progress", "closest"])
 def test_the_rule_heads_for_the_goal_with_every_distance(rule):
     tr = line_world()
     gd = T.GraphDistance(T.TSDLGraph.build(tr, 0.5))
@@ -65,6 +65,39 @@ def test_horizon_scores_a_later_state_of_the_episode():
     far = GoalReacher(T.L2Distance(), tr, k=2, horizon=3)
     assert near.act([0.0], [4.0]) == 0  # 1.5 beats 1.0 one step on
     assert far.act([0.0], [4.0]) == 1  # three steps on, the episode is at 3.0
+    # the episode passes 2.0 and goes on to 3.0: "closest" scores it by its pass, "successor"
+    # by where it ends
+    closest = GoalReacher(T.L2Distance(), tr, k=2, rule="closest", horizon=3, near_goal=0)
+    far = GoalReacher(T.L2Distance(), tr, k=2, horizon=3, near_goal=0)
+    np.testing.assert_allclose(closest._scores(np.array([2.0]))[0][[0, 4]], [0.0, 0.5])
+    np.testing.assert_allclose(far._scores(np.array([2.0]))[0][[0, 4]], [1.0, 0.5])
+    assert closest.act([0.0], [2.0]) == 1 and far.act([0.0], [2.0]) == 0
+    # within near_goal of the goal (the default: horizon - 1) the successor alone decides
+    assert GoalReacher(T.L2Distance(), tr, k=2, rule="closest", horizon=3).act([0.0], [2.0]) == 0
+
+
+def test_candidates_widen_where_the_nearest_stand_still():
+    # 30 samples standing near 0 (action 0: no move) and, farther off, one that moves right
+    rng = np.random.default_rng(0)
+    stand = rng.uniform(-0.05, 0.05, (30, 1))
+    obs = np.r_[stand, [[0.3]]]
+    nxt = np.r_[stand, [[1.3]]]
+    act = np.r_[np.zeros(30, int), [1]]
+    tr = T.Transitions(obs, act, np.zeros(31), nxt, np.zeros(31, bool), np.ones(31, bool))
+    narrow = GoalReacher(T.L2Distance(), tr, k=4)
+    wide = GoalReacher(T.L2Distance(), tr, k=4, k_max=64)
+    assert narrow.act([0.0], [5.0]) == 0  # every near candidate stands still
+    assert wide.act([0.0], [5.0]) == 1  # widened until one promises progress
+    # asking for more progress than any sample makes widens to k_max and keeps the best
+    greedy = GoalReacher(T.L2Distance(), tr, k=4, k_max=8, min_progress=5.0)
+    assert greedy.act([0.0], [5.0]) == 0  # the mover is not among the 8 nearest
+    assert "k_max=64" in repr(wide) and "k_max" not in repr(narrow)
+    with pytest.raises(ValueError, match="k_max"):
+        GoalReacher(T.L2Distance(), tr, k=4, k_max=2)
+    with pytest.raises(ValueError, match="min_progress"):
+        GoalReacher(T.L2Distance(), tr, min_progress=-1)
+    with pytest.raises(ValueError, match="near_goal"):
+        GoalReacher(T.L2Distance(), tr, near_goal=-1)
 
 
 def test_save_load_round_trip_and_bad_goals(tmp_path):
@@ -72,10 +105,13 @@ def test_save_load_round_trip_and_bad_goals(tmp_path):
     torch.manual_seed(0)
     for dist in (T.GraphDistance(T.TSDLGraph.build(tr, 0.5)),
                  T.QuasimetricDistance(1, latent_dim=16, hidden=16)):
-        pol = GoalReacher(dist, tr, k=3, rule="progress", horizon=2)
+        pol = GoalReacher(dist, tr, k=3, rule="progress", horizon=2, k_max=12, min_progress=0.5,
+                          near_goal=3)
         pol.save(tmp_path / "p.pt")
         back = T.load(tmp_path / "p.pt")
-        assert isinstance(back, GoalReacher) and (back.k, back.rule, back.horizon) == (3, "progress", 2)
+        assert isinstance(back, GoalReacher)
+        assert (back.k, back.rule, back.horizon, back.k_max, back.min_progress,
+                back.near_goal) == (3, "progress", 2, 12, 0.5, 3.0)
         X = np.arange(10.0)[:, None] + 0.2
         np.testing.assert_array_equal(back.act(X, [7.0]), pol.act(X, [7.0]))
     with pytest.raises(ValueError, match="goal must have 1 features"):

@@ -24,8 +24,10 @@ from .distances import Distance
 #: How a candidate sample is scored (lower is better): "successor" (the baseline): the distance
 #: from the state ``horizon`` transitions after it (its successor for 1) to the goal;
 #: "progress": that distance less the distance from the sample itself, i.e. how far its action
-#: carried it toward the goal (the samples that move fastest).
-RULES = ("successor", "progress")
+#: carried it toward the goal (the samples that move fastest); "closest": the least distance to
+#: the goal of any of the next ``horizon`` states of the sample's episode, so that a sample
+#: that passes the goal and goes on is not scored by where it went on to.
+RULES = ("successor", "progress", "closest")
 
 
 @register("GoalReacher")
@@ -48,11 +50,26 @@ class GoalReacher:
         readers give them.
     k : int >= 1
         Candidate samples per step.
-    rule : {"successor", "progress"}
+    k_max : int >= k, optional
+        Widen the candidates (doubling k, up to ``k_max``) at a state where none of the ``k``
+        nearest promises progress: where the best score is not at least ``min_progress *
+        horizon`` below the nearest candidates' own distance to the goal. Dense clusters of
+        samples that stand still (a data-collecting agent hovering at its goal) otherwise trap
+        the policy: every near candidate's future is where it is. Default ``k`` (off).
+    min_progress : float >= 0
+        The progress a step's best candidate must promise, in transitions per transition of
+        the horizon (``rule="progress"``: its score must be below ``-min_progress * horizon``).
+    near_goal : float >= 0, optional
+        Where the nearest candidates are within this distance of the goal, score them by
+        their successor alone (the baseline rule, never widened): a later state says little
+        there, since the data's episodes pass the goal or stand where their own goal was.
+        Default ``horizon - 1`` (off for horizon 1).
+    rule : {"successor", "progress", "closest"}
         See :data:`RULES`.
     horizon : int >= 1
         Score a candidate by the state this many transitions after it in its episode (its
-        successor for 1; the episode's last state where it ends sooner).
+        successor for 1; the episode's last state where it ends sooner); "closest" by the
+        nearest of the states up to there.
     scale : array (d,), optional
         Divide states by this before the candidate search (default: as given).
     goal_check : callable, optional
@@ -68,7 +85,7 @@ class GoalReacher:
     """
 
     def __init__(self, distance, transitions, k=16, rule="successor", horizon=1, scale=None,
-                 goal_check=None, cache=8):
+                 goal_check=None, cache=8, k_max=None, min_progress=0.25, near_goal=None):
         if not isinstance(distance, Distance):
             raise ValueError(f"distance must be a tsdl_torch Distance; got "
                              f"{type(distance).__name__}")
@@ -77,8 +94,13 @@ class GoalReacher:
                              f"{type(transitions).__name__}")
         self.distance, self.transitions = distance, transitions
         self.k = check_scalar(k, "k", numbers.Integral, low=1)
+        self.k_max = self.k if k_max is None else check_scalar(k_max, "k_max",
+                                                               numbers.Integral, low=self.k)
+        self.min_progress = check_scalar(min_progress, "min_progress", numbers.Real, low=0)
         self.rule = check_choice(rule, "rule", RULES)
         self.horizon = check_scalar(horizon, "horizon", numbers.Integral, low=1)
+        self.near_goal = float(self.horizon - 1 if near_goal is None else
+                               check_scalar(near_goal, "near_goal", numbers.Real, low=0))
         self.cache = check_scalar(cache, "cache", numbers.Integral, low=1)
         self.scale = None if scale is None else np.asarray(scale, np.float64)
         if self.scale is not None and (self.scale.shape != (transitions.state_dim,)
@@ -90,13 +112,13 @@ class GoalReacher:
         self.goal_check = goal_check
         self.dim = transitions.state_dim
         tr = transitions
-        # the distinct states whose distances to a goal the scores read: the samples and the
-        # states `horizon` transitions after them
-        future = tr.next_observations[_later(tr, self.horizon)]
-        self.states_, inv = np.unique(np.concatenate([tr.observations, future]), axis=0,
-                                      return_inverse=True)
+        # the distinct states whose distances to a goal the scores read: the samples and their
+        # successors (the states `horizon` transitions on are successors too)
+        self._ahead = _later(tr, self.horizon)
+        self.states_, inv = np.unique(np.concatenate([tr.observations, tr.next_observations]),
+                                      axis=0, return_inverse=True)
         inv = inv.reshape(-1)
-        self._obs_row, self._future_row = inv[:len(tr)], inv[len(tr):]
+        self._obs_row, self._next_row = inv[:len(tr)], inv[len(tr):]
         z = tr.observations if self.scale is None else tr.observations / self.scale
         self.tree_ = cKDTree(z)
         self._sources = None
@@ -104,7 +126,8 @@ class GoalReacher:
         self.goal_seconds_ = 0.0
 
     def __repr__(self):
-        return (f"GoalReacher({self.distance!r}, k={self.k}, rule={self.rule!r}, "
+        widen = f", k_max={self.k_max}" if self.k_max > self.k else ""
+        return (f"GoalReacher({self.distance!r}, k={self.k}{widen}, rule={self.rule!r}, "
                 f"horizon={self.horizon})")
 
     # -- goals ------------------------------------------------------------------------------
@@ -127,7 +150,8 @@ class GoalReacher:
         return self
 
     def _scores(self, g):
-        """The score of every sample toward goal ``g`` (cached per goal)."""
+        """Toward goal ``g`` (cached per goal), for every sample: its score by the rule, its
+        own distance to the goal and its successor's, ``(score, own, successor)``."""
         key = g.tobytes()
         if key in self._goals:
             self._goals.move_to_end(key)
@@ -136,16 +160,22 @@ class GoalReacher:
         if self._sources is None:
             self._sources = self.distance.sources(self.states_)
         d = self._sources.to(g[None])[:, 0]
-        score = d[self._future_row]
+        own, succ = d[self._obs_row], d[self._next_row]
+        if self.rule == "closest":  # the running minimum over each row's next horizon states
+            rows, score = np.arange(len(succ)), succ.copy()
+            for t in range(1, self.horizon):
+                np.minimum(score, succ[np.minimum(rows + t, self._ahead)], out=score)
+        else:
+            score = succ[self._ahead]
         if self.rule == "progress":
             with np.errstate(invalid="ignore"):  # inf - inf: neither reaches the goal
-                score = score - d[self._obs_row]
+                score = score - own
             score = np.where(np.isnan(score), np.inf, score)
-        self._goals[key] = score
+        out = self._goals[key] = score, own, succ
         if len(self._goals) > self.cache:
             self._goals.popitem(last=False)
         self.goal_seconds_ += time.perf_counter() - t0
-        return score
+        return out
 
     # -- acting -----------------------------------------------------------------------------
     def choose(self, obs, goal):
@@ -161,18 +191,34 @@ class GoalReacher:
         if len(G) != len(X):
             raise ValueError(f"goal must be one state or one per observation ({len(X)}); got "
                              f"{len(G)} goals")
-        k = min(self.k, self.tree_.n)
         z = X if self.scale is None else X / self.scale
-        _, cand = self.tree_.query(z, k=k)
-        cand = cand.reshape(len(X), k)
         out = np.empty(len(X), np.int64)
         goals, which = np.unique(G, axis=0, return_inverse=True)
         for gi, g in enumerate(goals):
-            rows = np.flatnonzero(which.reshape(-1) == gi)
-            s = self._scores(g)[cand[rows]]
-            # ties (and all-unreachable rows) go to the nearest candidate
-            out[rows] = cand[rows, np.argmin(s, axis=1)]
+            self._choose(z, np.flatnonzero(which.reshape(-1) == gi), g, out)
         return out
+
+    def _choose(self, z, rows, g, out):
+        """Fill ``out[rows]`` for the rows of ``z`` (scaled states) heading to goal ``g``."""
+        score, own, succ = self._scores(g)
+        k = self.k
+        while len(rows):
+            k = min(k, self.tree_.n)
+            _, cand = self.tree_.query(z[rows], k=k)
+            cand = cand.reshape(len(rows), k)
+            here = own[cand].min(axis=1)  # how far the goal is, by the nearest candidates
+            s = score[cand]
+            # near the goal: by the successor alone (a widened row is never near)
+            near = (here <= self.near_goal) if k == self.k else np.zeros(len(rows), bool)
+            s[near] = succ[cand[near]]
+            top = s.min(axis=1)
+            out[rows] = cand[np.arange(len(rows)), np.argmin(s, axis=1)]  # ties: the nearest
+            if k >= min(self.k_max, self.tree_.n):
+                break
+            # widen where no candidate promises the progress asked for
+            bar = (0 if self.rule == "progress" else here) - self.min_progress * self.horizon
+            stuck = ~((top <= bar) | near) | np.isinf(top)
+            rows, k = rows[stuck], 2 * k
 
     def act(self, obs, goal):
         """The copied action toward ``goal``.
@@ -203,7 +249,8 @@ class GoalReacher:
         return dict(distance=object_payload(self.distance, "the GoalReacher's distance"),
                     transitions=self.transitions._payload(), scale=tensors(self.scale),
                     params=dict(k=self.k, rule=self.rule, horizon=self.horizon,
-                                cache=self.cache))
+                                cache=self.cache, k_max=self.k_max,
+                                min_progress=self.min_progress, near_goal=self.near_goal))
 
     @classmethod
     def _from_payload(cls, data, device=None):
