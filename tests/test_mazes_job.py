@@ -67,13 +67,18 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert json.loads((run / "goals" / "goals.json").read_text()).keys() == {"exact", "neural"}
     assert goals.main(args + ["episodes_per_task=1", "record=0"]) == 0  # rows replaced
     assert len(list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))) == 2
+    assert goals.main(args + ["episodes_per_task=1", "record=0", "goal_k_max=16",
+                              "distances=[exact]"]) == 0  # another policy: a row of its own
+    rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
+    assert [(r["distance"], r["k_max"]) for r in rows] == [
+        ("exact", "1024"), ("neural", "1024"), ("exact", "16")]
     # the reports of both jobs, from their result files
     assert job.main(args + ["--report"]) == 0 and goals.main(args + ["--report"]) == 0
     distances = (tmp_path / "results" / "distances.md").read_text()
     assert f"| {name} | novel |" in distances and "## Cost" in distances
     report = (tmp_path / "results" / "goals.md").read_text()
-    assert f"| {name} | exact (successor, 16, 20) |" in report and "| 82 |" in report  # QRL
-    assert f"| {name} | neural (successor, 16, 50) |" in report
+    assert f"| {name} | exact (closest, 16, 1024, 20, 19) |" in report and "| 82 |" in report
+    assert f"| {name} | neural (closest, 16, 1024, 50, 49) |" in report
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):

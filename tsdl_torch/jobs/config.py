@@ -188,8 +188,13 @@ class GoalJobConfig(MazeJobConfig):
     episodes_per_task: int = _f(50, "evaluation episodes per task (OGBench: 50)", low=1)
     goal_seed: int = _f(0, "seed of the evaluation episodes", low=0)
     goal_k: int = _f(default_of(GoalReacher, "k"), "candidate samples per step", low=1)
-    rule: str = _f(default_of(GoalReacher, "rule"), "how candidates are scored",
-                   choices=GOAL_RULES)
+    # overrides of GoalReacher's baseline rule: on large stitch (10 episodes a task) the
+    # baseline at horizon 20 reached 0.82-0.89; scoring the closest of the next 20 states,
+    # widening up to 1024 candidates where none promises progress, and the successor alone
+    # near the goal reached 1.00 (docs/goals.md, traced failures)
+    rule: str = _f("closest", "override: how candidates are scored", choices=GOAL_RULES)
+    goal_k_max: Optional[int] = _f(1024, "override: widen the candidates up to this many where "
+                                   "none promises progress (None: goal_k, off)", low=1)
     # overrides of GoalReacher's horizon (1, the baseline rule), by distance: medium navigate,
     # 10 episodes a task (bench/goal_variants.py, docs/goals.md): the exact distance reached
     # 0.94 at 1, 1.00 at 5 and 20, 0.82 at 50; the network 0.62 at 5, 0.86 at 20, 0.92 at 50

@@ -24,7 +24,8 @@ from .config import GoalJobConfig
 from .mazes import dataset_files
 from .runlog import Run
 
-_CSV = ("dataset", "seed", "distance", "rule", "k", "horizon", "goal_seed", "episodes_per_task",
+_CSV = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal", "goal_seed",
+        "episodes_per_task",
         "success", "task1", "task2", "task3", "task4", "task5", "steps_to_success",
         "seconds", "ms_per_step", "goal_seconds")
 
@@ -42,7 +43,7 @@ def policies(cfg, tr, run_dir):
                 raise ValueError(f"the goal job needs {path}: run python -m train.mazes with "
                                  f"the same config first")
             dist = load(path, device=cfg.device)
-        made[name] = GoalReacher(dist, tr, k=cfg.goal_k, rule=cfg.rule,
+        made[name] = GoalReacher(dist, tr, k=cfg.goal_k, rule=cfg.rule, k_max=cfg.goal_k_max,
                                  horizon=cfg.neural_horizon if name == "neural" else cfg.horizon,
                                  goal_check=mazes.goal_check(cfg.env))
     return made
@@ -88,7 +89,8 @@ def run_goals(cfg: GoalJobConfig):
     cfg.run_name = f"{maze_run.name}/goals"
     run = Run(cfg, name, "goals")
     out, records = {}, {}
-    for dist_name, policy in policies(cfg, tr, maze_run).items():
+    policies_made = policies(cfg, tr, maze_run)
+    for dist_name, policy in policies_made.items():
         t0 = time.perf_counter()
         res = evaluate_goals(policy, cfg.env, cfg.episodes_per_task, cfg.goal_seed,
                              progress=cfg.progress, record=cfg.record)
@@ -116,6 +118,7 @@ def run_goals(cfg: GoalJobConfig):
     write_json(run.dir / "goals.json", out)
     append_rows(results / "goals.csv", [
         dict(dataset=name, seed=cfg.seed, distance=d, rule=cfg.rule, k=cfg.goal_k,
+             k_max=policies_made[d].k_max, near_goal=policies_made[d].near_goal,
              horizon=cfg.neural_horizon if d == "neural" else cfg.horizon,
              goal_seed=cfg.goal_seed, episodes_per_task=cfg.episodes_per_task,
              ms_per_step=1000 * r["seconds_per_step"],
@@ -124,17 +127,26 @@ def run_goals(cfg: GoalJobConfig):
     return out
 
 
+def _fill_old(row):
+    """A row of goals.csv written before a column was: dataset seed 0, no widening, no near
+    goal (GoalReacher then scored by the horizon everywhere)."""
+    row["seed"] = row.get("seed") or "0"
+    row["k_max"] = row.get("k_max") or row["k"]
+    row["near_goal"] = row.get("near_goal") or "0.0"
+
+
 def append_rows(path, rows):
     """Add ``rows`` to the CSV at ``path``, replacing earlier rows of the same (dataset, seed,
     distance, rule, k, horizon, goal seed)."""
-    key = ("dataset", "seed", "distance", "rule", "k", "horizon", "goal_seed")
+    key = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal",
+           "goal_seed")
     old = []
     if path.exists():
         with open(path, newline="") as fh:
             old = list(csv.DictReader(fh))
     new_keys = {tuple(str(r[k]) for k in key) for r in rows}
-    for r in old:  # rows written before the dataset seed was a column: seed 0
-        r["seed"] = r.get("seed") or "0"
+    for r in old:  # rows written before a column was: seed 0, no widening, no near goal
+        _fill_old(r)
     kept = [r for r in old if tuple(r[k] for k in key) not in new_keys]
     with atomic_path(path) as tmp:
         with open(tmp, "w", newline="") as fh:
@@ -169,7 +181,9 @@ def write_report(results_root):
         rows = list(csv.DictReader(fh))
     by = defaultdict(list)
     for r in rows:
-        by[(r["dataset"], r["distance"], r["rule"], r["k"], r["horizon"])].append(r)
+        _fill_old(r)
+        by[tuple(r[k] for k in ("dataset", "distance", "rule", "k", "k_max", "horizon",
+                                "near_goal"))].append(r)
     methods = list(next(iter(ANCHORS.values())))
     out = ["# PointMaze goal reaching: success (%) on OGBench's five evaluation tasks", "",
            "Written by `python -m train.goals --report` from `results/pointmaze/goals.csv`. "
@@ -177,14 +191,16 @@ def write_report(results_root):
            "task, mean over the seeds that ran (dataset and evaluation seed; their number in "
            "brackets). The "
            "published methods: the full 1M OGBench datasets, 8 seeds (OGBench, Table 2).", "",
-           "| dataset | distance (rule, k, horizon) | success | tasks 1-5 | steps to success | "
+           "| dataset | distance (rule, k, k_max, horizon, near goal) | success | tasks 1-5 | "
+           "steps to success | "
            "ms a step | " + " | ".join(methods) + " |",
            "|---|---|---|---|---|---|" + "---|" * len(methods)]
-    for (dataset, dist, rule, k, horizon), rs in sorted(by.items()):
+    for (dataset, dist, rule, k, k_max, horizon, near), rs in sorted(by.items()):
         mean = lambda key: np.mean([float(r[key]) for r in rs])  # noqa: E731
         anchors = ANCHORS.get(dataset, {})
         tasks = " ".join(f"{100 * mean(f'task{t}'):.0f}" for t in range(1, 6))
-        out.append(f"| {dataset} | {dist} ({rule}, {k}, {horizon}) | "
+        out.append(f"| {dataset} | {dist} ({rule}, {k}, {k_max}, {horizon}, "
+                   f"{float(near):g}) | "
                    f"{100 * mean('success'):.1f} ({len(rs)}) | {tasks} | "
                    f"{mean('steps_to_success'):.0f} | {mean('ms_per_step'):.2f} | "
                    + " | ".join(str(anchors.get(m, "")) for m in methods) + " |")
