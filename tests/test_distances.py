@@ -5,7 +5,7 @@ from scipy.sparse.csgraph import dijkstra
 
 import tsdl_torch as T
 from tsdl_torch.distances import EpisodeBound
-from tsdl_torch._search import bounded_knn, full_rows, multi_source_rows
+from tsdl_torch._search import bounded_knn, multi_source_rows
 from conftest import bfs_counts, grid_batch, make_batch
 from test_graph import random_walks
 
@@ -161,24 +161,28 @@ def test_pairwise_searches_from_the_smaller_side(rng, directed):
                                   np.repeat(dist.pairwise(g.states_[:2], g.states_[:3]), 20, 0))
 
 
-def test_whole_graph_search_matches_the_stopped_one(rng):
-    """full_rows (one search of the whole graph a query, for columns that are most of the
-    nodes) answers as multi_source_rows and scipy, unreachable nodes and offsets included."""
+def test_multi_source_rows_match_scipy(rng):
+    """The rows kernel (an indexed heap, stopped once the columns are settled) answers as
+    scipy's Dijkstra: start offsets, a start node given twice, unreachable columns, and the
+    scratch arrays reset between queries (the same query twice gives the same row)."""
     n = 300
     A = sp.random(n, n, density=0.01, random_state=1, format="csr")
     A.data = rng.uniform(0.05, 1.0, A.nnz)
     A.sort_indices()
     csr = (A.indptr.astype(np.int64), A.indices.astype(np.int64), A.data)
-    ptr = np.array([0, 1, 4, 6])
-    starts = np.array([3, 10, 11, 250, 7, 7])
-    off = np.array([0.0, 0.2, 0.0, 0.7, 0.5, 0.1])  # a node twice: the smaller offset counts
-    for cols in (np.arange(n), np.sort(rng.choice(n, 40, replace=False))):
-        F = full_rows(*csr, ptr, starts, off, cols, 2)
-        R = multi_source_rows(*csr, ptr, starts, off, cols, 4)
-        np.testing.assert_array_equal(F, R)
+    ptr = np.array([0, 1, 4, 6, 7])
+    starts = np.array([3, 10, 11, 250, 7, 7, 3])
+    off = np.array([0.0, 0.2, 0.0, 0.7, 0.5, 0.1, 0.0])  # node 7 twice: the smaller counts
     D = dijkstra(A, directed=True)
-    np.testing.assert_allclose(F[0], D[3, cols])
-    assert np.isinf(F).any() and np.isfinite(F).any()
+    for cols in (np.arange(n), np.sort(rng.choice(n, 40, replace=False)), np.array([3, 5])):
+        R = multi_source_rows(*csr, ptr, starts, off, cols, 1)
+        want = np.stack([D[3, cols],
+                         np.minimum.reduce([D[10, cols] + 0.2, D[11, cols], D[250, cols] + 0.7]),
+                         D[7, cols] + 0.1, D[3, cols]])
+        np.testing.assert_allclose(R, want, rtol=1e-12)
+        np.testing.assert_array_equal(R, multi_source_rows(*csr, ptr, starts, off, cols, 4))
+    full = multi_source_rows(*csr, ptr, starts, off, np.arange(n), 2)
+    assert np.isinf(full).any() and np.isfinite(full).any()  # some nodes are unreachable
     # a GraphDistance reads every node through the whole-graph search
     batch = random_walks(rng, n_walks=10, steps=10)
     g = T.TSDLGraph.build(batch, 0.12)

@@ -183,49 +183,6 @@ def merge_landmarks(rows, offsets, table_d, table_i, k):
     return out_d, out_i
 
 
-@njit(parallel=True, cache=True)
-def multi_source_rows(indptr, indices, weights, start_ptr, start_nodes, start_off, cols,
-                      n_chunks):
-    """Shortest-path distances to the nodes ``cols`` from each query's start set.
-
-    Query q starts at the nodes ``start_nodes[start_ptr[q]:start_ptr[q + 1]]`` with the start
-    distances ``start_off[...]``, so its row is ``min_j (off_j + d(node_j, col))``: the landmark
-    extension of a novel state in one search (an observed state is one start node at 0). On
-    the reversed graph the rows are distances *to* the start set. ``cols`` must be distinct
-    nodes; a search stops once all of them are settled. Returns ``(n_queries, len(cols))``.
-    """
-    n = indptr.shape[0] - 1
-    m = start_ptr.shape[0] - 1
-    n_cols = cols.shape[0]
-    # the columns as the search's targets: node cols[c] holds target c
-    order = np.argsort(cols)
-    tptr = np.zeros(n + 1, np.int64)
-    for c in range(n_cols):
-        tptr[cols[c] + 1] += 1
-    for u in range(n):
-        tptr[u + 1] += tptr[u]
-    out = np.empty((m, n_cols), np.float64)
-    n_chunks = max(1, min(m, n_chunks))
-    for c in prange(n_chunks):
-        dist = np.full(n, np.inf)
-        done = np.zeros(n, np.bool_)
-        touched = np.empty(n, np.int64)
-        hd = np.empty(64, np.float64)
-        hn = np.empty(64, np.int64)
-        found_d = np.empty(n_cols, np.float64)
-        found_i = np.empty(n_cols, np.int64)
-        for q in range(c * m // n_chunks, (c + 1) * m // n_chunks):
-            lo, hi = start_ptr[q], start_ptr[q + 1]
-            hd, hn = _dijkstra(start_nodes[lo:hi], start_off[lo:hi], indptr, indices, weights,
-                               tptr, order, n_cols, dist, done, touched, hd, hn, found_d, found_i)
-            out[q] = np.inf  # the columns never settled are unreachable
-            for f in range(n_cols):
-                if found_i[f] < 0:
-                    break
-                out[q, found_i[f]] = found_d[f]
-    return out
-
-
 @njit(inline="always")
 def _sift_up(heap, pos, key, i):
     u = heap[i]
@@ -240,27 +197,41 @@ def _sift_up(heap, pos, key, i):
     pos[u] = i
 
 
+@njit(inline="always")
+def _start(heap, pos, dist, touched, n_touched, size, v, d):
+    """Put start node v in the heap at distance d (or lower it there); returns (n_touched,
+    size). The search's inner loop does the same inline, which numba runs twice as fast."""
+    if d < dist[v]:
+        dist[v] = d
+        if pos[v] == -1:
+            touched[n_touched] = v
+            n_touched += 1
+            heap[size] = v
+            size += 1
+            _sift_up(heap, pos, dist, size - 1)
+        else:
+            _sift_up(heap, pos, dist, pos[v])
+    return n_touched, size
+
+
 @njit(cache=True)
-def _full_search(indptr, indices, weights, starts, start_d, dist, heap, pos):
-    """Dijkstra from ``starts`` (at ``start_d``) over the whole graph into ``dist`` (inf where
-    unreachable), with an indexed heap: each node is in it once and a shorter path moves it
-    up, so the heap never holds more than the graph's nodes. ``dist``, ``heap`` and ``pos``
-    are scratch of length n; ``pos`` must be -1 throughout (it is left so)."""
-    dist[:] = np.inf
+def _rows_search(indptr, indices, weights, starts, start_d, is_col, n_cols, dist, heap, pos,
+                 touched):
+    """Dijkstra from ``starts`` (at ``start_d``) until the ``n_cols`` nodes marked in
+    ``is_col`` are settled, with an indexed heap: each node is in it once and a shorter path
+    moves it up (no duplicates to pop, so no more pops than nodes). Leaves the distances in
+    ``dist`` and returns the number of nodes touched, listed in ``touched``; the caller reads
+    its columns and then resets the touched nodes (``dist`` inf, ``pos`` -1)."""
+    n_touched = 0
     size = 0
     for j in range(starts.shape[0]):
-        u = starts[j]
-        if start_d[j] < dist[u]:
-            dist[u] = start_d[j]
-            if pos[u] < 0:
-                heap[size] = u
-                size += 1
-                _sift_up(heap, pos, dist, size - 1)
-            else:
-                _sift_up(heap, pos, dist, pos[u])
-    while size > 0:
+        n_touched, size = _start(heap, pos, dist, touched, n_touched, size, starts[j],
+                                 start_d[j])
+    settled = 0
+    while size > 0 and settled < n_cols:
         u = heap[0]
         pos[u] = -2  # settled
+        settled += is_col[u]
         size -= 1
         if size > 0:  # the last leaf to the root, then down
             last = heap[size]
@@ -283,34 +254,52 @@ def _full_search(indptr, indices, weights, starts, start_d, dist, heap, pos):
             v = indices[e]
             nd = du + weights[e]
             if nd < dist[v]:
-                dist[v] = nd
-                if pos[v] == -1:
+                if pos[v] == -1:  # first reached: into the heap
+                    touched[n_touched] = v
+                    n_touched += 1
                     heap[size] = v
                     size += 1
+                    dist[v] = nd
                     _sift_up(heap, pos, dist, size - 1)
-                else:
+                else:  # in the heap: a shorter path moves it up
+                    dist[v] = nd
                     _sift_up(heap, pos, dist, pos[v])
-    for u in range(dist.shape[0]):
-        pos[u] = -1
+    return n_touched
 
 
 @njit(parallel=True, cache=True)
-def full_rows(indptr, indices, weights, start_ptr, start_nodes, start_off, cols, n_threads):
-    """What :func:`multi_source_rows` returns, by searching the whole graph from each query:
-    faster when ``cols`` are most of the nodes, as when a goal's distance to every sample is
-    wanted (no targets to track, and a heap without duplicates)."""
+def multi_source_rows(indptr, indices, weights, start_ptr, start_nodes, start_off, cols,
+                      n_chunks):
+    """Shortest-path distances to the nodes ``cols`` from each query's start set.
+
+    Query q starts at the nodes ``start_nodes[start_ptr[q]:start_ptr[q + 1]]`` with the start
+    distances ``start_off[...]``, so its row is ``min_j (off_j + d(node_j, col))``: the landmark
+    extension of a novel state in one search (an observed state is one start node at 0). On
+    the reversed graph the rows are distances *to* the start set. ``cols`` must be distinct
+    nodes; a search stops once all of them are settled (unreachable ones stay ``inf``), and
+    only the nodes it touched are reset. Returns ``(n_queries, len(cols))``.
+    """
     n = indptr.shape[0] - 1
     m = start_ptr.shape[0] - 1
-    out = np.empty((m, cols.shape[0]), np.float64)
-    n_threads = max(1, min(m, n_threads))
-    for c in prange(n_threads):
-        dist = np.empty(n, np.float64)
+    n_cols = cols.shape[0]
+    is_col = np.zeros(n, np.int64)
+    for c in range(n_cols):
+        is_col[cols[c]] = 1
+    out = np.empty((m, n_cols), np.float64)
+    n_chunks = max(1, min(m, n_chunks))
+    for c in prange(n_chunks):
+        dist = np.full(n, np.inf)
         heap = np.empty(n, np.int64)
         pos = np.full(n, -1, np.int64)
-        for q in range(c * m // n_threads, (c + 1) * m // n_threads):
+        touched = np.empty(n, np.int64)
+        for q in range(c * m // n_chunks, (c + 1) * m // n_chunks):
             lo, hi = start_ptr[q], start_ptr[q + 1]
-            _full_search(indptr, indices, weights, start_nodes[lo:hi], start_off[lo:hi], dist,
-                         heap, pos)
-            for j in range(cols.shape[0]):
+            n_touched = _rows_search(indptr, indices, weights, start_nodes[lo:hi],
+                                     start_off[lo:hi], is_col, n_cols, dist, heap, pos,
+                                     touched)
+            for j in range(n_cols):
                 out[q, j] = dist[cols[j]]
+            for j in range(n_touched):
+                dist[touched[j]] = np.inf
+                pos[touched[j]] = -1
     return out

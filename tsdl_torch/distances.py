@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 from ._checks import check_scalar, check_states
-from ._search import bounded_knn, full_rows, merge_landmarks, multi_source_rows
+from ._search import bounded_knn, merge_landmarks, multi_source_rows
 from .checkpoint import arrays, load_object, register, save_object, tensors
 from .graph import TSDLGraph, _row_keys
 
@@ -307,11 +307,7 @@ class GraphDistance(_Saveable, Distance):
         s_ptr, s_nodes, s_off, _ = src
         d_ptr, d_nodes, d_off, d_counts = dst
         cols, inv = np.unique(d_nodes, return_inverse=True)
-        if len(cols) > self.graph.n_nodes // 4:  # most of the graph: search all of it
-            R = full_rows(*csr, s_ptr, s_nodes, s_off, cols, numba.get_num_threads())
-        else:  # stop each search once its columns are settled
-            R = multi_source_rows(*csr, s_ptr, s_nodes, s_off, cols,
-                                  4 * numba.get_num_threads())
+        R = multi_source_rows(*csr, s_ptr, s_nodes, s_off, cols, 4 * numba.get_num_threads())
         if not len(d_counts):
             return R[:, :0]
         C = R[:, inv.reshape(-1)]
