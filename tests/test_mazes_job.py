@@ -71,14 +71,14 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
                               "distances=[exact]"]) == 0  # another policy: a row of its own
     rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
     assert [(r["distance"], r["k_max"]) for r in rows] == [
-        ("exact", "1024"), ("neural", "1024"), ("exact", "16")]
+        ("exact", "1024"), ("neural", "16"), ("exact", "16")]
     # the reports of both jobs, from their result files
     assert job.main(args + ["--report"]) == 0 and goals.main(args + ["--report"]) == 0
     distances = (tmp_path / "results" / "distances.md").read_text()
     assert f"| {name} | novel |" in distances and "## Cost" in distances
     report = (tmp_path / "results" / "goals.md").read_text()
     assert f"| {name} | exact (closest, 16, 1024, 20, 19) |" in report and "| 82 |" in report
-    assert f"| {name} | neural (closest, 16, 1024, 50, 49) |" in report
+    assert f"| {name} | neural (successor, 16, 16, 50, 0) |" in report
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):

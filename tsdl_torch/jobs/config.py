@@ -202,5 +202,12 @@ class GoalJobConfig(MazeJobConfig):
                       low=1)
     neural_horizon: int = _f(50, "override: the horizon of the neural distance's policy (its "
                              "near differences are noisier, so it looks further)", low=1)
+    # the network's policy keeps the baseline rule: on medium navigate (50 episodes a task) it
+    # reached 0.956 with it and 0.600 with the exact policy's (closest, k_max 1024, near goal)
+    neural_rule: str = _f("successor", "override: the rule of the neural distance's policy",
+                          choices=GOAL_RULES)
+    neural_k_max: Optional[int] = _f(None, "override: its k_max (None: goal_k, off)", low=1)
+    neural_near_goal: Optional[float] = _f(0.0, "override: its near_goal (0: off; None: "
+                                           "GoalReacher's default)", low=0)
     record: int = _f(2, "trajectories per task drawn over the maze", low=0)
 

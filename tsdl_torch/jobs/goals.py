@@ -43,9 +43,13 @@ def policies(cfg, tr, run_dir):
                 raise ValueError(f"the goal job needs {path}: run python -m train.mazes with "
                                  f"the same config first")
             dist = load(path, device=cfg.device)
-        made[name] = GoalReacher(dist, tr, k=cfg.goal_k, rule=cfg.rule, k_max=cfg.goal_k_max,
-                                 horizon=cfg.neural_horizon if name == "neural" else cfg.horizon,
-                                 goal_check=mazes.goal_check(cfg.env))
+        if name == "neural":
+            kw = dict(rule=cfg.neural_rule, k_max=cfg.neural_k_max, horizon=cfg.neural_horizon,
+                      near_goal=cfg.neural_near_goal)
+        else:
+            kw = dict(rule=cfg.rule, k_max=cfg.goal_k_max, horizon=cfg.horizon)
+        made[name] = GoalReacher(dist, tr, k=cfg.goal_k, goal_check=mazes.goal_check(cfg.env),
+                                 **kw)
     return made
 
 
@@ -89,8 +93,8 @@ def run_goals(cfg: GoalJobConfig):
     cfg.run_name = f"{maze_run.name}/goals"
     run = Run(cfg, name, "goals")
     out, records = {}, {}
-    policies_made = policies(cfg, tr, maze_run)
-    for dist_name, policy in policies_made.items():
+    made = policies(cfg, tr, maze_run)
+    for dist_name, policy in made.items():
         t0 = time.perf_counter()
         res = evaluate_goals(policy, cfg.env, cfg.episodes_per_task, cfg.goal_seed,
                              progress=cfg.progress, record=cfg.record)
@@ -117,9 +121,8 @@ def run_goals(cfg: GoalJobConfig):
         run.writer.add_figure("trajectories", fig, 0)
     write_json(run.dir / "goals.json", out)
     append_rows(results / "goals.csv", [
-        dict(dataset=name, seed=cfg.seed, distance=d, rule=cfg.rule, k=cfg.goal_k,
-             k_max=policies_made[d].k_max, near_goal=policies_made[d].near_goal,
-             horizon=cfg.neural_horizon if d == "neural" else cfg.horizon,
+        dict(dataset=name, seed=cfg.seed, distance=d, rule=made[d].rule, k=made[d].k,
+             k_max=made[d].k_max, near_goal=made[d].near_goal, horizon=made[d].horizon,
              goal_seed=cfg.goal_seed, episodes_per_task=cfg.episodes_per_task,
              ms_per_step=1000 * r["seconds_per_step"],
              **{k: r[k] for k in _CSV if k in r}) for d, r in out.items()])
