@@ -198,20 +198,47 @@ def _sift_up(heap, pos, key, i):
 
 
 @njit(inline="always")
-def _start(heap, pos, dist, touched, n_touched, size, v, d):
-    """Put start node v in the heap at distance d (or lower it there); returns (n_touched,
-    size). The search's inner loop does the same inline, which numba runs twice as fast."""
+def _lower(heap, pos, dist, touched, pushed, popped, v, d):
+    """Lower node v to distance d if that is shorter: into the heap when first reached (and
+    listed in ``touched``), else sifted up. Every node enters the heap once, so the heap holds
+    ``pushed - popped`` nodes and ``touched[:pushed]`` lists them all; returns ``pushed``.
+    For the start nodes: the search's inner loop writes the same lines inline, since numba
+    ran it through this call at 1.47 s a search against 0.82 s inline (medium navigate)."""
     if d < dist[v]:
         dist[v] = d
         if pos[v] == -1:
-            touched[n_touched] = v
-            n_touched += 1
-            heap[size] = v
-            size += 1
-            _sift_up(heap, pos, dist, size - 1)
-        else:
-            _sift_up(heap, pos, dist, pos[v])
-    return n_touched, size
+            touched[pushed] = v
+            heap[pushed - popped] = v
+            _sift_up(heap, pos, dist, pushed - popped)
+            return pushed + 1
+        _sift_up(heap, pos, dist, pos[v])
+    return pushed
+
+
+@njit(inline="always")
+def _pop_root(heap, pos, dist, size):
+    """Take the root of the heap of ``size`` nodes (the nearest), mark it settled and move the
+    last leaf down into its place; returns the root."""
+    u = heap[0]
+    pos[u] = -2  # settled
+    size -= 1
+    if size > 0:
+        last = heap[size]
+        i = 0
+        while True:
+            c = 2 * i + 1
+            if c >= size:
+                break
+            if c + 1 < size and dist[heap[c + 1]] < dist[heap[c]]:
+                c += 1
+            if dist[heap[c]] >= dist[last]:
+                break
+            heap[i] = heap[c]
+            pos[heap[i]] = i
+            i = c
+        heap[i] = last
+        pos[last] = i
+    return u
 
 
 @njit(cache=True)
@@ -222,49 +249,27 @@ def _rows_search(indptr, indices, weights, starts, start_d, is_col, n_cols, dist
     moves it up (no duplicates to pop, so no more pops than nodes). Leaves the distances in
     ``dist`` and returns the number of nodes touched, listed in ``touched``; the caller reads
     its columns and then resets the touched nodes (``dist`` inf, ``pos`` -1)."""
-    n_touched = 0
-    size = 0
+    pushed = popped = settled = 0
     for j in range(starts.shape[0]):
-        n_touched, size = _start(heap, pos, dist, touched, n_touched, size, starts[j],
-                                 start_d[j])
-    settled = 0
-    while size > 0 and settled < n_cols:
-        u = heap[0]
-        pos[u] = -2  # settled
+        pushed = _lower(heap, pos, dist, touched, pushed, popped, starts[j], start_d[j])
+    while pushed > popped and settled < n_cols:
+        u = _pop_root(heap, pos, dist, pushed - popped)
+        popped += 1
         settled += is_col[u]
-        size -= 1
-        if size > 0:  # the last leaf to the root, then down
-            last = heap[size]
-            i = 0
-            while True:
-                c = 2 * i + 1
-                if c >= size:
-                    break
-                if c + 1 < size and dist[heap[c + 1]] < dist[heap[c]]:
-                    c += 1
-                if dist[heap[c]] >= dist[last]:
-                    break
-                heap[i] = heap[c]
-                pos[heap[i]] = i
-                i = c
-            heap[i] = last
-            pos[last] = i
         du = dist[u]
         for e in range(indptr[u], indptr[u + 1]):
             v = indices[e]
             nd = du + weights[e]
-            if nd < dist[v]:
-                if pos[v] == -1:  # first reached: into the heap
-                    touched[n_touched] = v
-                    n_touched += 1
-                    heap[size] = v
-                    size += 1
-                    dist[v] = nd
-                    _sift_up(heap, pos, dist, size - 1)
-                else:  # in the heap: a shorter path moves it up
-                    dist[v] = nd
+            if nd < dist[v]:  # _lower, inline
+                dist[v] = nd
+                if pos[v] == -1:
+                    touched[pushed] = v
+                    heap[pushed - popped] = v
+                    _sift_up(heap, pos, dist, pushed - popped)
+                    pushed += 1
+                else:
                     _sift_up(heap, pos, dist, pos[v])
-    return n_touched
+    return pushed
 
 
 @njit(parallel=True, cache=True)
