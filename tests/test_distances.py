@@ -183,15 +183,20 @@ def test_multi_source_rows_match_scipy(rng):
         np.testing.assert_array_equal(R, multi_source_rows(*csr, ptr, starts, off, cols, 4))
     full = multi_source_rows(*csr, ptr, starts, off, np.arange(n), 2)
     assert np.isinf(full).any() and np.isfinite(full).any()  # some nodes are unreachable
-    # a GraphDistance reads every node through the whole-graph search
+    # a GraphDistance asks it for every node at once (a goal's distance from every sample):
+    # observed targets as scipy, novel ones by the landmark formula
     batch = random_walks(rng, n_walks=10, steps=10)
     g = T.TSDLGraph.build(batch, 0.12)
     dist = T.GraphDistance(g)
     Y = np.concatenate([g.states_[:2], rng.uniform(-1, 1, (2, 2))])
     got = dist.sources(g.states_).to(Y)
     D_all = dijkstra(g.adjacency_, directed=True)
-    np.testing.assert_allclose(got[:, :2], D_all[:, :2])
-    np.testing.assert_allclose(got, dist.pairwise(g.states_, Y))
+    lm, off = dist.landmarks(Y[2:])
+    want = np.concatenate([D_all[:, :2], np.stack(
+        [(D_all[:, lm[j]] + off[j]).min(axis=1) for j in range(2)], axis=1)], axis=1)
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+    fin = np.isfinite(want)
+    np.testing.assert_allclose(got[fin], want[fin], rtol=1e-12)
 
 
 def test_pairwise_observed_is_exact_and_zero_on_the_diagonal(rng):
