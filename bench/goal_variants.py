@@ -5,10 +5,11 @@
 
 Each variant is ``rule:k:horizon[:k_max[:near_goal]]`` (GoalReacher's parameters: widen the
 candidates up to ``k_max`` where none promises progress; within ``near_goal`` of the goal score
-by the successor alone, default ``horizon - 1``). The distance is the one ``python -m train.mazes`` saved for
-the config (``exact``: graph.pt, ``neural``: model.pt; ``l2``: plain L2). For each variant:
-the success over the five tasks (``--episodes`` a task, the same episodes for every variant),
-each task's, the mean steps to success, and the milliseconds a step.
+by the successor alone, default ``horizon - 1``). The distance is the one
+``python -m train.mazes`` saved for the config (``exact``: graph.pt, ``neural``: model.pt;
+``l2``: plain L2). For each variant: the success over the five tasks (``--episodes`` a task,
+the same episodes for every variant), each task's, the mean steps to success, and the
+milliseconds a step.
 
 ``--walk STEP`` (the teleport maze): drop the transitions that move farther than STEP (the
 teleports' random jumps) and act on the exact graph rebuilt without them, so that the policy

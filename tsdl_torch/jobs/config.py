@@ -188,10 +188,10 @@ class GoalJobConfig(MazeJobConfig):
     episodes_per_task: int = _f(50, "evaluation episodes per task (OGBench: 50)", low=1)
     goal_seed: int = _f(0, "seed of the evaluation episodes", low=0)
     goal_k: int = _f(default_of(GoalReacher, "k"), "candidate samples per step", low=1)
-    # overrides of GoalReacher's baseline rule: on large stitch (10 episodes a task) the
-    # baseline at horizon 20 reached 0.82-0.89; scoring the closest of the next 20 states,
-    # widening up to 1024 candidates where none promises progress, and the successor alone
-    # near the goal reached 1.00 (docs/goals.md, traced failures)
+    # overrides of GoalReacher's baseline rule: on large stitch the baseline at horizon 20
+    # reached 0.90 (10 episodes a task; 0.888 at 50); scoring the closest of the next 20
+    # states, widening up to 1024 candidates where none promises progress, and the successor
+    # alone near the goal reached 1.00 (0.996 at 50; docs/goals.md, the traced failures)
     rule: str = _f("closest", "override: how candidates are scored", choices=GOAL_RULES)
     goal_k_max: Optional[int] = _f(1024, "override: widen the candidates up to this many where "
                                    "none promises progress (None: goal_k, off)", low=1)
