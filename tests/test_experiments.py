@@ -1,4 +1,5 @@
 """The experiments subpackage: sweeps, resumption, backends, the RL baselines, configs."""
+import csv
 import json
 import os
 import signal
@@ -36,6 +37,16 @@ def count_cell(cell, log):
 
 
 register_method("count_cell", dict(marker="", sleep=0.0, bonus=0.0))(count_cell)
+
+
+def k_cell(cell, log):
+    """Test method with a k: its return peaks at k = ``best_k`` (and grows with n and x)."""
+    p = cell.params
+    r = float(cell.n_episodes + p["x"] - abs(p["k"] - p["best_k"]))
+    return dict(mean=r, std=0.0, max=r, min=r, returns=[r], train_env_steps=1, train_episodes=1)
+
+
+register_method("k_cell", dict(k=5, best_k=5, x=0))(k_cell)
 
 
 def calls(marker):
@@ -164,11 +175,55 @@ def test_ray_backend_runs_a_tiny_sweep(tmp_path):
     assert len(open(tmp_path / "results" / "cartpole" / "runs.csv").readlines()) == 3
 
 
+@pytest.mark.parametrize("best_k, runs", [(5, 8 + 4), (10, 8 + 4 + 6)])
+def test_k_is_chosen_at_one_size_then_used_at_every_size(tmp_path, best_k, runs):
+    """Stage 1: the middle k over x at every size; stage 2: k = 3 and 10 at n = 3 with the best
+    x there; stage 3 (only if another k won): that k over x at every other size."""
+    cfg = config(tmp_path, "methods=[k_cell]", "ks=[3, 5, 10]", "k_size=3", "sizes=[2, 3]",
+                 "backend=serial", "tensorboard=false", "plots=false",
+                 f"method_params={{k_cell: {{best_k: {best_k}, x: [0, 1]}}}}")
+    assert run_sweep(cfg)["ran"] == runs
+    rows = list(csv.DictReader(open(tmp_path / "results" / "cartpole" / "runs.csv")))
+    tried = {(r["param_k"], r["param_x"], r["n_episodes"]) for r in rows}
+    assert {("3", "1", "3"), ("10", "1", "3")} <= tried  # stage 2 at the best x of stage 1
+    assert ("3", "0", "3") not in tried and ("3", "1", "2") not in tried
+    chosen = {(r["param_k"], r["param_x"]) for r in rows if r["chosen"] == "True"}
+    assert chosen == {(str(best_k), "1")}
+    losers = {r["param_k"] for r in rows if r["competes"] == "False"}
+    assert losers == ({"3", "10"} if best_k == 5 else {"3", "5"})
+    assert run_sweep(cfg)["ran"] == 0  # resumed: every stage is planned again from the results
+    assert len(plan(check(cfg), "cartpole")) == 12  # an estimate plans stages 1 and 2
+
+
+def test_a_clone_without_cell_files_resumes_from_runs_csv(tmp_path):
+    import shutil
+    cfg, marker = counting(tmp_path, "backend=serial")
+    run_sweep(cfg)
+    root = tmp_path / "results" / "cartpole"
+    before = list(csv.DictReader(open(root / "runs.csv")))
+    shutil.rmtree(root / "cells")  # what a fresh clone has: runs.csv only
+    summary = run_sweep(cfg)
+    assert (summary["ran"], summary["skipped"], calls(marker)) == (0, 4, 4)
+    after = list(csv.DictReader(open(root / "runs.csv")))
+    assert [(r["cell_id"], r["mean_return"], r["chosen"]) for r in after] == [
+        (r["cell_id"], r["mean_return"], r["chosen"]) for r in before]
+    rec = json.loads(next((root / "cells").iterdir()).read_text())
+    assert rec["imported"] == "runs.csv" and isinstance(rec["result"]["mean"], float)
+    (root / "runs.csv").unlink()  # --tables: the table again from the cells, none runs
+    from tsdl_torch.experiments.sweep import write_tables
+    assert write_tables(cfg)["domains"]["cartpole"]["rows"] == 4 and calls(marker) == 4
+    assert len(list(csv.DictReader(open(root / "runs.csv")))) == 4
+    cfg.resume = False  # nothing is imported: every cell runs again
+    assert run_sweep(cfg)["ran"] == 4 and calls(marker) == 8
+
+
 def test_choose_picks_the_best_complete_setting():
     rows = [dict(label="tsdl", setting=s, mean_return=r) for s, r in
             [("e=1", 10), ("e=1", 20), ("e=2", 30), ("e=2", 40), ("e=3", 99)]]
     rows += [dict(label="l2", setting="k=5", mean_return=1.0)]
     assert choose(rows) == {("tsdl", "e=2"), ("l2", "k=5")}  # e=3 has one cell of two
+    rows += [dict(label="l2", setting="k=3", mean_return=9.0, competes=False)]
+    assert choose(rows) == {("tsdl", "e=2"), ("l2", "k=5")}  # a k-stage loser never wins
 
 
 def test_plan_grid_ids_and_ablation(tmp_path):
@@ -318,16 +373,20 @@ def test_shipped_experiment_configs_and_thesis_epsilons():
 def test_profile_overrides_restrict_costly_series_and_config_keys_win(tmp_path):
     from collections import Counter
     full = config(tmp_path, "profile=full")
-    neural = [e.cell for e in plan(full, "acrobot") if e.label == "tsdl_neural"]
-    assert {c.n_episodes for c in neural} == {100} and {c.seed for c in neural} == {0, 1, 2}
-    assert {(c.params["epsilon"], c.params["fit_seconds"]) for c in neural} == {(0.13, 60.0)}
+    for domain in ("acrobot", "pendulum", "lunarlander"):
+        neural = [e.cell for e in plan(full, domain) if e.label == "tsdl_neural"]
+        assert {c.n_episodes for c in neural} == {100} and {c.seed for c in neural} == {0, 1, 2}
+    assert {(c.params["epsilon"], c.params["k"], c.params["fit_steps"], c.params["fit_seconds"])
+            for c in neural} == {(0.05, 5, 4000, None)}  # the library's training budget
     cartpole = Counter(e.label for e in plan(full, "cartpole"))
-    assert cartpole["tsdl_neural"] == 6 and cartpole["tsdl"] == 8 * 10 * 3  # tsdl still swept
+    # tsdl: 4 epsilons at every size with the middle k, then k = 3 and 10 at n = 100 only
+    assert cartpole["tsdl_neural"] == 6 and cartpole["tsdl"] == 8 * 10 * 4 + 2 * 10
     # Acrobot's own, wider epsilon grid for tsdl; its other DkNN series keep the profile's.
     acro = plan(full, "acrobot")
     assert sorted({e.cell.params["epsilon"] for e in acro if e.label == "tsdl"}) == [
-        0.104, 0.13, 0.1625, 0.208, 0.26]
-    assert {e.cell.params["epsilon"] for e in acro if e.label == "tsdl_normalized"} == {0.13}
+        0.104, 0.13, 0.1625, 0.208, 0.26, 0.3, 0.35, 0.4, 0.45]
+    assert {(e.cell.params["epsilon"], e.cell.params["k"]) for e in acro
+            if e.label == "tsdl_normalized"} == {(0.13, 5)}
     for domain, variants in [("cartpole", set()), ("catcher", set()),
                              ("acrobot", {"tsdl_normalized", "l2_normalized"}),
                              ("pendulum", {"tsdl_normalized", "l2_normalized", "tsdl_offset"}),
@@ -335,8 +394,7 @@ def test_profile_overrides_restrict_costly_series_and_config_keys_win(tmp_path):
         for profile in ("quick", "full"):
             labels = {e.label for e in plan(config(tmp_path, f"profile={profile}"), domain)}
             assert labels & {"tsdl_normalized", "l2_normalized", "tsdl_offset"} == variants
-            assert ("tsdl_neural" in labels) == (domain == "cartpole" or
-                                                 (domain, profile) == ("acrobot", "full"))
+            assert ("tsdl_neural" in labels) == (domain == "cartpole" or profile == "full")
     quick = [e.cell for e in plan(config(tmp_path, "profile=quick"), "cartpole")
              if e.label == "tsdl_neural"]
     assert len(quick) == 6 and {c.params["fit_seconds"] for c in quick} == {60.0}
@@ -360,6 +418,8 @@ def test_profile_overrides_restrict_costly_series_and_config_keys_win(tmp_path):
         Override(sizes=(0,))
     with pytest.raises(ValueError, match=r"Override epsilon_factors .* got \(\)"):
         Override(epsilon_factors=())
+    with pytest.raises(ValueError, match=r"Override epsilons must be numbers > 0; got \(0.0,\)"):
+        Override(epsilons=(0.0,))
 
 
 def test_quick_profile_estimate_stays_under_20_minutes(tmp_path):
@@ -625,3 +685,4 @@ def test_report_notes_file_and_missing_results(tmp_path):
     assert summary["verdicts"]["pendulum_plateau_200"] == "yes"
     md = (tmp_path / "r.md").read_text()
     assert "mixed (cartpole: quick; pendulum: full)" in md and "| Catcher | not run |" in md
+

@@ -5,6 +5,7 @@
     python -m train.experiments --domain all --quick --estimate     # the cost, nothing runs
     python -m train.experiments --table61 [key=value ...]
     python -m train.experiments --report [results_root=results] [output=docs/results.md]
+    python -m train.experiments --domain all --tables    # runs.csv and figures, nothing runs
 
 The sweep runs every (series, training episodes, seed, parameter setting) cell of the profile
 (``--quick`` is ``profile=quick``), skipping cells finished by an earlier run, and writes
@@ -13,7 +14,8 @@ results/<domain>/runs.csv, the figures and TensorBoard events under runs/<domain
 ``--estimate`` prints the estimated CPU seconds of the sweep per domain and series,
 and the minutes on n_workers cores, from the measured cell costs. ``--report`` writes
 docs/results.md (figures, tables and the claims of chapter 6 with their verdicts) from the
-results already there.
+results already there. ``--tables`` rewrites runs.csv and the figures of a sweep from the cells
+it has finished, running none.
 """
 import json
 import os
@@ -26,11 +28,12 @@ from tsdl_torch.experiments.config import ReportConfig, check
 _SWEEP_HELP = ("The experiments of chapter 6 (docs/experiments.md). --quick means profile=quick; "
                "--table61 runs Table 6.1 instead (see --table61 --help); --report writes "
                "docs/results.md (see --report --help); --estimate prints the cost of the sweep "
-               "without running it.")
+               "without running it; --tables rewrites runs.csv and the figures from the "
+               "finished cells without running any.")
 _TABLE61_HELP = "Table 6.1: unsparsified vs sparsified exact distance (docs/experiments.md)."
 _REPORT_HELP = ("docs/results.md from results/<domain>/runs.csv and results/acrobot/table61.csv: "
                 "figures, tables and the claims of chapter 6 (docs/experiments.md).")
-_MODES = ("--table61", "--report", "--estimate")
+_MODES = ("--table61", "--report", "--estimate", "--tables")
 
 
 def estimate(cfg):
@@ -53,8 +56,8 @@ def main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     modes = [m for m in _MODES if m in argv]
     if len(modes) > 1:  # the table's sparsification is not in the measured cell costs
-        print(f"error: {' and '.join(modes)} do not combine; --estimate is for sweeps",
-              file=sys.stderr)
+        print(f"error: {' and '.join(modes)} do not combine; --estimate and --tables are for "
+              f"sweeps", file=sys.stderr)
         return 2
     argv = ["profile=quick" if a == "--quick" else a for a in argv if a not in _MODES]
     cls, help_ = ((ReportConfig, _REPORT_HELP) if "--report" in modes else
@@ -65,6 +68,10 @@ def main(argv=None):
         check(cfg)
         if "--estimate" in modes:
             print(json.dumps(estimate(cfg), indent=2))
+            return 0
+        if "--tables" in modes:
+            from tsdl_torch.experiments.sweep import write_tables
+            print(json.dumps(write_tables(cfg), indent=2))
             return 0
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -57,6 +57,10 @@ class ExperimentConfig(RunnerConfig):
     epsilon_factors: Optional[list] = _f(None, "epsilon grid of graph methods, as multiples of "
                                          "the thesis's epsilon (default: the profile's)")
     ks: Optional[list] = _f(None, "k grid of DkNN methods (default: the profile's)")
+    k_size: Optional[int] = _f(None, "training episodes at which k is chosen, at the best "
+                               "setting of the middle k there, and then used at every size "
+                               "(default: the profile's, 100 in the full one; 0: k is swept at "
+                               "every size like epsilon)", low=0)
     method_params: Optional[dict] = _f(None, "per series, parameter -> value or list of values "
                                        "(a list is swept), e.g. {ppo: {hparams: {n_steps: 64}}, "
                                        "tsdl: {k: [3, 5, 10]}}")

@@ -286,16 +286,14 @@ def l2_distance(transitions, graph, params, seed):
     return L2Distance.standardized(transitions) if params["standardize"] else L2Distance()
 
 
-#: The experiments' declared override of the fit's budget: a cell trains for at most
-#: ``fit_steps`` steps or ``fit_seconds`` seconds (TrainConfig's ``steps`` and ``time_limit``), so
-#: that a sweep fits its hours; the profiles shorten it further for large cells.
-NEURAL_FIT_OVERRIDE = dict(fit_steps=1500, fit_seconds=120.0)
 #: Parameters of the neural quasimetric fitted to the cell's exact TSDL graph: the model's and
-#: the trainer's defaults, and the override above.
+#: the trainer's defaults, the fit's budget included (``fit_steps`` and ``fit_seconds`` are
+#: TrainConfig's ``steps`` and ``time_limit``; a profile may shorten it with ``fit_seconds``).
 NEURAL_PARAMS = dict(GRAPH_PARAMS,
                      **{key: default_of(QuasimetricDistance, key)
                         for key in ("head", "latent_dim", "hidden", "n_layers")},
-                     loss=TrainConfig().loss, **NEURAL_FIT_OVERRIDE,
+                     loss=TrainConfig().loss, fit_steps=TrainConfig().steps,
+                     fit_seconds=TrainConfig().time_limit,
                      pool=default_of(QuasimetricDistance, "pool"))
 
 

@@ -76,6 +76,7 @@ class Override:
     n_seeds: Optional[int] = None    # seeds (None: the profile's)
     params: dict = field(default_factory=dict)  # fixed parameters; a fixed one is not swept
     epsilon_factors: Optional[tuple] = None  # its own epsilon grid (None: the profile's)
+    epsilons: tuple = ()  # absolute epsilons added to the grid (an edge extended by hand)
 
     def __post_init__(self):
         if self.sizes is not None and (not self.sizes or min(self.sizes) < 1):
@@ -87,6 +88,8 @@ class Override:
                                                  or min(self.epsilon_factors) <= 0):
             raise ValueError(f"Override epsilon_factors must be a non-empty list of numbers > 0; "
                              f"got {self.epsilon_factors!r}")
+        if any(e <= 0 for e in self.epsilons):
+            raise ValueError(f"Override epsilons must be numbers > 0; got {self.epsilons!r}")
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,10 @@ class Profile:
     ks: tuple
     methods: dict        # domain -> series labels
     overrides: dict = field(default_factory=dict)  # domain -> {series label: Override}
+    # Training episodes at which k is chosen (None: k is swept like epsilon, at every size).
+    # A series sweeping several k runs them all at this size only, takes the k of its best
+    # setting there, and runs that k at every other size (the sweep plans in two stages).
+    k_size: Optional[int] = None
 
     def __post_init__(self):
         for domain, by_label in self.overrides.items():
@@ -131,10 +138,17 @@ def _with(base, extra):
 
 
 def _variant_overrides(domain, n_seeds=3):
-    """The full profile runs the variants on fewer seeds (and the thesis's epsilon), so that the
-    whole profile stays within 2.5 hours on 2 cores."""
-    return {label: Override(n_seeds=n_seeds, params=_THESIS_EPS if label.startswith("tsdl") else {})
-            for label in _VARIANTS[domain]}
+    """The full profile runs the variants on fewer seeds (and the thesis's epsilon and k = 5), so
+    that the whole profile stays within 2.5 hours on 2 cores."""
+    return {label: Override(n_seeds=n_seeds, params=dict(
+        _THESIS_EPS if label.startswith("tsdl") else {}, k=5)) for label in _VARIANTS[domain]}
+
+
+def _neural_overrides(domain):
+    """The neural row of the full profile: 3 seeds at n = 100 (and 200 on the cheap domains),
+    the thesis's epsilon, k = 5 and the library's training budget (fit_steps, no time limit)."""
+    sizes = (100, 200) if domain in ("cartpole", "catcher") else (100,)
+    return dict(tsdl_neural=Override(sizes=sizes, n_seeds=3, params=dict(_THESIS_EPS, k=5)))
 
 
 PROFILES = {
@@ -157,11 +171,12 @@ PROFILES = {
                       dict(_VARIANTS, cartpole=("tsdl_neural",))),
         overrides=dict(cartpole=dict(tsdl_neural=Override(
             sizes=(50, 100, 200), params=dict(fit_seconds=60.0))))),
-    # The thesis's comparison: 10 seeds, epsilon swept around the thesis's value, 100 test
-    # episodes where they are cheap (20 where a test episode is up to 500-1000 steps of graph
-    # queries); the variants with the thesis's epsilon (not swept) and the neural distance on
-    # 3 seeds of the largest sizes with a 60 s fit (about 1.7 CPU minutes a cell); CartPole
-    # without n = 150, so that all fits 2.5 hours. Estimate: --estimate and docs/experiments.md.
+    # The thesis's comparison: 10 seeds, epsilon swept around the thesis's value, k chosen at
+    # n = 100 from 3, 5 and 10 (then used at every size), 100 test episodes where they are
+    # cheap (20 where a test episode is up to 500-1000 steps of graph queries); the variants and
+    # the Lunar Lander ablation with k = 5, the variants also with the thesis's epsilon (not
+    # swept); the neural distance on 3 seeds of the largest sizes with the library's training
+    # budget; CartPole without n = 150. Estimate: --estimate and docs/experiments.md.
     # The zoo series add about 35 minutes: add_methods=[ppo_zoo, trpo_zoo].
     "full": Profile(
         "full",
@@ -169,18 +184,21 @@ PROFILES = {
                    lunarlander=_SHORT),
         n_seeds=10,
         test_episodes=dict(cartpole=100, catcher=100, acrobot=20, pendulum=20, lunarlander=20),
-        epsilon_factors=(0.8, 1.0, 1.25), ks=(5,),
-        methods=_with(_THESIS, dict(_VARIANTS, cartpole=("tsdl_neural",),
-                                    acrobot=_VARIANTS["acrobot"] + ("tsdl_neural",))),
+        epsilon_factors=(0.8, 1.0, 1.25), ks=(3, 5, 10), k_size=100,
+        methods=_with(_THESIS, dict(_VARIANTS, **{d: ("tsdl_neural",) + _VARIANTS.get(d, ())
+                                                  for d in DOMAIN_ORDER})),
         overrides=dict(
-            cartpole=dict(tsdl_neural=Override(sizes=(100, 200), n_seeds=3,
-                                               params=dict(_THESIS_EPS, fit_seconds=60.0))),
+            # CartPole's best epsilon lay at the top of 0.8-1.25 x (0.3125).
+            cartpole=dict(tsdl=Override(epsilon_factors=(0.8, 1.0, 1.25, 1.5625)),
+                          **_neural_overrides("cartpole")),
+            catcher=_neural_overrides("catcher"),
             # Acrobot's best epsilon lay at the top of the 0.8-1.25 grid (at n = 100: -335,
-            # -270, -217), so its grid goes on to 2 x the thesis's value.
-            acrobot=dict(tsdl=Override(epsilon_factors=(0.8, 1.0, 1.25, 1.6, 2.0)),
-                         tsdl_neural=Override(sizes=(100,), n_seeds=3,
-                                              params=dict(_THESIS_EPS, fit_seconds=60.0)),
-                         **_variant_overrides("acrobot")),
-            pendulum=_variant_overrides("pendulum"),
-            lunarlander=_variant_overrides("lunarlander"))),
+            # -270, -217), and then at the top of 0.8-2 x (0.26); the grid goes on to 0.45.
+            acrobot=dict(tsdl=Override(epsilon_factors=(0.8, 1.0, 1.25, 1.6, 2.0),
+                                       epsilons=(0.3, 0.35, 0.4, 0.45)),
+                         **_neural_overrides("acrobot"), **_variant_overrides("acrobot")),
+            pendulum=dict(**_neural_overrides("pendulum"), **_variant_overrides("pendulum")),
+            lunarlander=dict(**_neural_overrides("lunarlander"),
+                             **{lab: Override(params=dict(k=5)) for lab in ABLATION[1:4]},
+                             **_variant_overrides("lunarlander")))),
 }

@@ -8,6 +8,9 @@ Layout of ``results/<domain>/``:
   domain, method, n, seed, params and the test episodes), so the same cell is never run twice,
   even by two series or two profiles that share it.
 * ``failed/<cell_id>.txt``: the traceback of a cell that raised (it is retried by the next run).
+  ``cells/`` and ``failed/`` are not committed; instead a sweep first imports every row of an
+  existing ``runs.csv`` whose cell has no file (:meth:`ResultStore.import_csv`), so a fresh
+  clone extends the committed results rather than rerunning them.
 * ``runs.csv``: one row per (series, cell) of this sweep, rewritten atomically after every
   finished cell; ``chosen`` marks the setting of each series's swept parameters with the best
   mean return over all its cells (the thesis's "best-performing parameter set").
@@ -41,27 +44,32 @@ from .profiles import DOMAIN_ORDER, PROFILES, series
 
 @dataclass
 class Entry:
-    """A cell as seen by one series: ``setting`` identifies the values of its swept parameters."""
+    """A cell as seen by one series: ``setting`` identifies the values of its swept parameters.
+    ``competes`` is False for a cell of the k stage (a k other than the series's chosen one):
+    it is in runs.csv, but its setting is never the series's chosen one."""
 
     label: str
     setting: str
     cell: Cell
+    competes: bool = True
 
 
 def _grid(cfg, profile, domain, s):
     """(fixed params, {param: values}) of series ``s`` on ``domain``: the series's own, then the
     profile's override for it, then the config's ``method_params``, each winning over the last."""
     method = get_method(s.method)
-    over = dict(profile.override(domain, s.label).params)
+    override = profile.override(domain, s.label)
+    over = dict(override.params)
     if cfg.epsilon_factors:  # a grid the config asks for beats the profile's fixed value
         over.pop("epsilon", None)
     if cfg.ks:
         over.pop("k", None)
     fixed, grid = dict(s.fixed, **over), {}
-    factors = cfg.epsilon_factors or profile.override(domain, s.label).epsilon_factors \
-        or profile.epsilon_factors
+    factors = cfg.epsilon_factors or override.epsilon_factors or profile.epsilon_factors
     if "epsilon" in method.defaults and "epsilon" not in fixed and domain in THESIS_EPSILON:
-        grid["epsilon"] = [round(THESIS_EPSILON[domain] * f, 6) for f in factors]
+        eps = [round(THESIS_EPSILON[domain] * f, 6) for f in factors]
+        extra = () if cfg.epsilon_factors else override.epsilons
+        grid["epsilon"] = sorted(set(eps) | {round(float(e), 6) for e in extra})
     if "k" in method.defaults and "k" not in fixed:
         grid["k"] = list(cfg.ks or profile.ks)
     for key, value in ((cfg.method_params or {}).get(s.label) or {}).items():
@@ -83,8 +91,17 @@ def _labels(cfg, profile, domain):
     return labels + [lab for lab in cfg.add_methods or () if lab not in labels]
 
 
-def plan(cfg, domain):
-    """Every (series, cell) of the sweep on ``domain``, in a deterministic order."""
+def plan(cfg, domain, store=None):
+    """Every (series, cell) of the sweep on ``domain``, in a deterministic order.
+
+    Where the profile chooses k at one size (``k_size``, n = 100 in the full profile) and a
+    series sweeps several k, the plan has three stages, each planned once the one before has
+    finished in ``store``: (1) the middle k of the grid (the base) over the rest of the grid at
+    every size; (2) the other k at ``k_size``, with the setting that was best there in stage 1;
+    (3) if another k beat the base at ``k_size``, that k over the rest of the grid at every
+    size. Only the chosen k's cells compete for the series's chosen setting. Without a store
+    (an estimate) the plan stops after stage 2, as if the base k won.
+    """
     profile = PROFILES[cfg.profile]
     labels = _labels(cfg, profile, domain)
     test_episodes = cfg.test_episodes or profile.test_episodes[domain]
@@ -95,25 +112,73 @@ def plan(cfg, domain):
     if unknown:
         raise ValueError(f"config key 'method_params' names series {unknown} that this sweep "
                          f"does not run; it runs {run}")
+    k_size = profile.k_size if cfg.k_size is None else (cfg.k_size or None)
     entries = []
     for label in labels:
         s = series(label)
         method = get_method(s.method)
         fixed, grid = _grid(cfg, profile, domain, s)
         over = profile.override(domain, label)
-        sizes = cfg.sizes or list(over.sizes or profile.sizes[domain])
+        sizes = [int(n) for n in cfg.sizes or over.sizes or profile.sizes[domain]]
         n_seeds = cfg.n_seeds or over.n_seeds or profile.n_seeds
         seeds = range(cfg.first_seed, cfg.first_seed + n_seeds)
         keys = sorted(grid)
-        for values in itertools.product(*(grid[k] for k in keys)):
+
+        def add(values, ns, competes=True):
             swept = dict(zip(keys, values))
             params = method.resolve(dict(fixed, **swept), domain)
             setting = ",".join(f"{k}={_text(swept[k])}" for k in keys)
-            for n, seed in itertools.product(sizes, seeds):
-                cell = Cell(domain, s.method, int(n), int(seed), params, int(test_episodes),
-                            int(cfg.test_seed))
-                entries.append(Entry(label, setting, cell))
+            new = [Entry(label, setting, Cell(domain, s.method, n, int(seed), params,
+                                              int(test_episodes), int(cfg.test_seed)), competes)
+                   for n, seed in itertools.product(ns, seeds)]
+            entries.extend(new)
+            return new
+
+        ks = grid.get("k", [])
+        if not (k_size and len(ks) > 1 and k_size in sizes):
+            for values in itertools.product(*(grid[k] for k in keys)):
+                add(values, sizes)
+            continue
+        at = keys.index("k")
+        combos = list(itertools.product(*(grid[k] for k in keys)))
+        base = ks[len(ks) // 2]
+        stage1 = {v: add(v, sizes) for v in combos if v[at] == base}
+        best = _best_at(stage1, k_size, store)
+        if best is None and store is not None:
+            continue
+        best = best or next(iter(stage1))
+        stage2 = {best: stage1[best]}
+        stage2.update({v: add(v, [k_size], competes=False) for v in combos
+                       if v[at] != base and all(v[i] == best[i] for i in range(len(v)) if i != at)})
+        if store is None:
+            continue
+        won = _best_at(stage2, k_size, store)
+        if won is None or won[at] == base:
+            continue
+        for e in entries:  # the base k's cells stay, but no longer compete
+            if e.label == label and e.cell.params["k"] == base:
+                e.competes = False
+        for e in stage2[won]:
+            e.competes = True
+        for v in combos:
+            if v[at] == won[at]:
+                ns = [n for n in sizes if n != k_size] if v == won else sizes
+                add(v, ns)
     return entries
+
+
+def _best_at(groups, n, store):
+    """The key of ``groups`` ({values: entries}) whose finished cells at size ``n`` have the best
+    mean return (ties to the first); None without a store or while one of them is unfinished."""
+    if store is None:
+        return None
+    means = {}
+    for key, group in groups.items():
+        recs = [store.load(e.cell.id) for e in group if e.cell.n_episodes == n]
+        if not recs or any(r is None for r in recs):
+            return None
+        means[key] = float(np.mean([r["result"]["mean"] for r in recs]))
+    return max(means, key=means.get)
 
 
 def _text(value):
@@ -147,6 +212,27 @@ class ResultStore:
         self._cache.pop(cell.id, None)  # load() reads it back as any later run will
         (self.failed / f"{cell.id}.txt").unlink(missing_ok=True)
         return record
+
+    def import_csv(self, path=None):
+        """Write a cell file for every row of ``runs.csv`` (default: the one in this folder)
+        whose cell has none; returns how many. Such a record holds the row's scalars only (the
+        per-episode lists stay with whoever ran the cell) and says ``imported="runs.csv"``."""
+        path = Path(path) if path is not None else self.root / "runs.csv"
+        if not path.exists():
+            return 0
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        count = 0
+        for row in rows:
+            cid = row.get("cell_id")
+            if not cid or self.path(cid).exists():
+                continue
+            result = {_UNNAME.get(k, k): _parse(v) for k, v in row.items()
+                      if v != "" and k not in _ROW_ONLY and not k.startswith("param_")}
+            write_json(self.path(cid), dict(id=cid, result=result, imported="runs.csv",
+                                            finished=time.time()))
+            count += 1
+        return count
 
     def write_failure(self, cell, text):
         self.failed.mkdir(parents=True, exist_ok=True)
@@ -208,10 +294,26 @@ def execute(entries, runner, store_of, on_result=None):
 _FIRST = ("label", "method", "n_episodes", "seed", "mean_return", "std_return", "max_return",
           "min_return", "train_env_steps", "train_episodes", "wall_seconds", "cpu_seconds",
           "train_seconds",
-          "test_seconds", "seconds_per_test_episode", "chosen", "setting", "test_episodes",
-          "cell_id", "profile")
+          "test_seconds", "seconds_per_test_episode", "chosen", "competes", "setting",
+          "test_episodes", "cell_id", "profile")
 _RENAME = dict(mean="mean_return", std="std_return", max="max_return", min="min_return",
                seconds_per_episode="seconds_per_test_episode")
+_UNNAME = {v: k for k, v in _RENAME.items()}
+#: Columns of runs.csv that describe the row (series, cell), not the cell's result.
+_ROW_ONLY = ("label", "method", "n_episodes", "seed", "setting", "test_episodes", "cell_id",
+             "profile", "chosen", "competes")
+
+
+def _parse(text):
+    """A runs.csv value back to a number or a bool where it is one."""
+    if text in ("True", "False"):
+        return text == "True"
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
 
 
 def table(entries, store, profile=""):
@@ -225,7 +327,7 @@ def table(entries, store, profile=""):
         res = rec["result"]
         row = dict(label=e.label, method=e.cell.method, n_episodes=e.cell.n_episodes,
                    seed=e.cell.seed, setting=e.setting, test_episodes=e.cell.test_episodes,
-                   cell_id=e.cell.id, profile=profile)
+                   cell_id=e.cell.id, profile=profile, competes=e.competes)
         for key, value in res.items():
             if isinstance(value, (list, dict)):
                 continue  # per-episode lists stay in the cell's JSON
@@ -244,10 +346,12 @@ def choose(rows):
 
     Only settings with the most finished cells of their series compete, so a partly finished
     sweep does not prefer a setting for having run only its easy cells; ties go to the first.
+    Rows with ``competes`` False (the k stage's other k) never do.
     """
     by = defaultdict(lambda: defaultdict(list))
     for row in rows:
-        by[row["label"]][row["setting"]].append(row["mean_return"])
+        if row.get("competes", True):
+            by[row["label"]][row["setting"]].append(row["mean_return"])
     out = set()
     for label, settings in by.items():
         most = max(len(v) for v in settings.values())
@@ -274,6 +378,44 @@ def write_csv(path, rows):
 _CSV_EVERY_S = 5.0
 
 
+def _stores(cfg):
+    """The domains of ``cfg`` and their ResultStores, with runs.csv imported (``resume``) and the
+    resolved config written beside the results it produces."""
+    domains = list(DOMAIN_ORDER) if cfg.domain == "all" else [cfg.domain]
+    stores = {d: ResultStore(Path(cfg.results_root) / d) for d in domains}
+    for d in domains:
+        stores[d].root.mkdir(parents=True, exist_ok=True)
+        if cfg.resume:
+            stores[d].import_csv()
+        with atomic_path(stores[d].root / "config.yaml") as tmp:
+            tmp.write_text(yaml.safe_dump(config_dict(cfg), sort_keys=True))
+    return domains, stores
+
+
+def _write_tables(cfg, plans, stores):
+    """runs.csv and the figures of every domain, from its finished cells."""
+    out = {}
+    for d, entries in plans.items():
+        rows = table(entries, stores[d], cfg.profile)
+        write_csv(stores[d].root / "runs.csv", rows)
+        figures = []
+        if cfg.plots and rows:
+            from .plots import plot_domain
+            figures = plot_domain(rows, stores[d].root, d)
+        out[d] = dict(cells=len({e.cell.id for e in entries}), rows=len(rows),
+                      csv=str(stores[d].root / "runs.csv"), figures=figures)
+    return out
+
+
+def write_tables(cfg):
+    """Rewrite runs.csv and the figures of ``cfg``'s sweep from the cells already finished,
+    running none (after a killed sweep, or to publish part of one); returns a summary."""
+    check(cfg)
+    domains, stores = _stores(cfg)
+    return dict(domains=_write_tables(cfg, {d: plan(cfg, d, stores[d]) for d in domains},
+                                      stores))
+
+
 def run_sweep(cfg):
     """Run the sweep of ``cfg`` (an ExperimentConfig); returns a summary per domain.
 
@@ -281,13 +423,8 @@ def run_sweep(cfg):
     ``results/<domain>/failed/``) without stopping the others.
     """
     check(cfg)
-    domains = list(DOMAIN_ORDER) if cfg.domain == "all" else [cfg.domain]
-    plans = {d: plan(cfg, d) for d in domains}
-    stores = {d: ResultStore(Path(cfg.results_root) / d) for d in domains}
-    for d in domains:  # the resolved config beside the results it produced
-        stores[d].root.mkdir(parents=True, exist_ok=True)
-        with atomic_path(stores[d].root / "config.yaml") as tmp:
-            tmp.write_text(yaml.safe_dump(config_dict(cfg), sort_keys=True))
+    domains, stores = _stores(cfg)
+    plans = {d: plan(cfg, d, stores[d]) for d in domains}
 
     last = {}
 
@@ -297,18 +434,20 @@ def run_sweep(cfg):
                       table(plans[domain], stores[domain], cfg.profile))
             last[domain] = time.monotonic()
 
-    entries = [e for d in domains for e in plans[d]]
-    ran, skipped, failures = execute(entries, cfg, stores.__getitem__, refresh)
-    summary = dict(ran=ran, skipped=skipped, failed=failures, domains={})
-    for d in domains:
-        rows = table(plans[d], stores[d], cfg.profile)
-        write_csv(stores[d].root / "runs.csv", rows)
-        figures = []
-        if cfg.plots and rows:
-            from .plots import plot_domain
-            figures = plot_domain(rows, stores[d].root, d)
-        summary["domains"][d] = dict(cells=len({e.cell.id for e in plans[d]}), rows=len(rows),
-                                     csv=str(stores[d].root / "runs.csv"), figures=figures)
+    # The k stages (plan's docstring): plan again after each run until the plan stops growing.
+    ran, skipped, failures = 0, None, []
+    while True:
+        entries = [e for d in domains for e in plans[d]]
+        r, sk, f = execute(entries, cfg, stores.__getitem__, refresh)
+        ran, failures = ran + r, failures + f
+        skipped = sk if skipped is None else skipped  # those finished before this run
+        again = {d: plan(cfg, d, stores[d]) for d in domains}
+        if all(len(again[d]) == len(plans[d]) for d in domains):
+            plans.update(again)  # the competes flags may have changed with the last stage
+            break
+        plans.update(again)
+    summary = dict(ran=ran, skipped=skipped, failed=failures,
+                   domains=_write_tables(cfg, plans, stores))
     if failures:
         warnings.warn(f"{len(failures)} cell(s) failed; see results/<domain>/failed/ and rerun "
                       f"to retry them", RuntimeWarning, stacklevel=2)
