@@ -686,3 +686,44 @@ def test_report_notes_file_and_missing_results(tmp_path):
     md = (tmp_path / "r.md").read_text()
     assert "mixed (cartpole: quick; pendulum: full)" in md and "| Catcher | not run |" in md
 
+
+def test_report_grids_k_stage_neural_row_and_earlier_verdicts(tmp_path):
+    from tsdl_torch.experiments import ReportConfig, write_report
+    results = synthetic_results()
+    rows = [r for r in results["cartpole"] if r["label"] in ("tsdl", "l2") and r["chosen"]]
+    for r in rows:
+        r.update(param_k=5, param_epsilon=0.3125 if r["label"] == "tsdl" else "",
+                 setting="epsilon=0.3125,k=5" if r["label"] == "tsdl" else "k=5")
+    extra = []
+    for r in rows:
+        if r["label"] == "tsdl":  # two lower epsilons, worse, at every size
+            extra += [dict(r, param_epsilon=e, setting=f"epsilon={e},k=5", chosen=False,
+                           mean_return=r["mean_return"] - 9) for e in (0.2, 0.25)]
+        if r["n_episodes"] == 100:  # the k stage: k = 3 and 10 at n = 100, worse
+            extra += [dict(r, param_k=k, setting=r["setting"].replace("k=5", f"k={k}"),
+                           chosen=False, competes=False, mean_return=r["mean_return"] - d)
+                      for k, d in ((3, 4), (10, 2))]
+    neural = [dict(r, label="tsdl_neural", method="tsdl_neural", param_epsilon=0.25,
+                   setting="", mean_return=r["mean_return"] - 30, cell_id="n" + r["cell_id"])
+              for r in rows if r["label"] == "tsdl" and r["n_episodes"] in (100, 200)]
+    results["cartpole"] = rows + extra + neural
+    write_results(tmp_path / "results", results)
+    prev = tmp_path / "prev.yaml"
+    prev.write_text("label: before\nverdicts: {cartpole_near_200: 'no', catcher_ppo_200: 'no'}\n")
+    cfg = load_config(ReportConfig, overrides=[f"results_root={tmp_path / 'results'}",
+                                               f"output={tmp_path / 'r.md'}", "notes=null",
+                                               f"previous={prev}"])
+    write_report(cfg)
+    md = (tmp_path / "r.md").read_text()
+    assert "epsilon 0.3125 of 0.2, 0.25, 0.3125: **top edge**" in md
+    assert "At an edge of its grid: TSDL-DkNN epsilon 0.3125." in md
+    assert "| TSDL-DkNN | 100 | epsilon 0.3125 | 181.0 ± 5.0 (2) | 185.0 ± 5.0 (2) | " \
+           "183.0 ± 5.0 (2) | 5 |" in md
+    # neural: 30 below exact (its chosen 185.0) and 21 below the same-setting exact (eps 0.25)
+    assert "| 100 | 155.0 ± 5.0 (2) | 185.0 ± 5.0 | 176.0 ± 5.0 |" in md and "| 0.84 | no |" in md
+    assert "2 changed (`cartpole_near_200`, `catcher_ppo_200`)" in md
+    line = next(x for x in md.splitlines() if x.startswith("| CartPole: `cartpole_near_200`"))
+    assert "| **yes** | no (changed) |" in line
+    prev.write_text("label: before\nverdicts: {cartpole_near_200: maybe}\n")
+    with pytest.raises(ValueError, match="unknown claim ids or verdicts"):
+        write_report(cfg)

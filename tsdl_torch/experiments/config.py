@@ -93,6 +93,10 @@ class ReportConfig:
     notes: Optional[str] = _f("docs/results_notes.yaml", "YAML mapping claim id -> note for "
                               "the 'what was tried / likely reason' column (a missing file "
                               "leaves the column empty)")
+    previous: Optional[str] = _f("docs/results_previous.yaml", "YAML with 'label' and "
+                                 "'verdicts' (claim id -> verdict) of an earlier report: a "
+                                 "column shows where the verdicts changed (a missing file: no "
+                                 "column)")
 
 
 def check_list(cfg, key, kind, low, low_open=False):

@@ -61,6 +61,7 @@ def read_runs(path):
         for key in ("mean_return", "std_return", "max_return", "min_return"):
             row[key] = float(row[key])
         row["chosen"] = row["chosen"] == "True"
+        row["competes"] = row.get("competes", "True") != "False"
     return rows
 
 
@@ -492,6 +493,25 @@ def load_notes(path):
     return out
 
 
+def load_previous(path):
+    """(label, {claim id: verdict}) from a YAML file with ``label`` and ``verdicts``; None where
+    no path is given or the file is missing. Bad content raises ValueError naming the file."""
+    if path is None or not Path(path).exists():
+        return None
+    import yaml
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    verdicts = data.get("verdicts") if isinstance(data, dict) else None
+    if not isinstance(verdicts, dict) or not isinstance(data.get("label"), str):
+        raise ValueError(f"previous-verdicts file {str(path)!r} must hold 'label' (text) and "
+                         f"'verdicts' (claim id -> verdict)")
+    allowed = (YES, PARTLY, NO, NA)
+    bad = {k: v for k, v in verdicts.items() if k not in CLAIM_IDS or v not in allowed}
+    if bad:
+        raise ValueError(f"previous-verdicts file {str(path)!r}: unknown claim ids or verdicts "
+                         f"{bad}; ids: {list(CLAIM_IDS)}, verdicts: {list(allowed)}")
+    return data["label"], dict(verdicts)
+
+
 # -- the markdown -----------------------------------------------------------------------------
 def _cell(text):
     return (text or "—").replace("|", "\\|")
@@ -520,6 +540,102 @@ def _domain_table(c, y="mean_return"):
         cells = [_pm(c, lab, n, y) if n in c.ns(lab) else "" for n in ns]
         out.append(f"| {_name(lab)} | {settings[lab] or '—'} | " + " | ".join(cells) + " |")
     return out
+
+
+#: Swept parameters whose chosen value the report checks against the edges of its grid.
+_SWEPT = ("epsilon", "k")
+
+
+def _param(row, key):
+    text = row.get(f"param_{key}", "")
+    return float(text) if text not in ("", "None") else None
+
+
+def _grids_md(rows):
+    """Per series, the chosen value of each swept parameter and whether it is interior to the
+    values the sweep tried (the thesis's "best-performing parameter set" is only found if it
+    is not at an edge)."""
+    chosen = {r["label"]: r for r in rows if r["chosen"]}
+    out, edges = [], []
+    for lab in _order(list(chosen)):
+        mine = [r for r in rows if r["label"] == lab]
+        cells = []
+        for key in _SWEPT:
+            values = sorted({v for v in (_param(r, key) for r in mine) if v is not None})
+            if len(values) < 2:
+                continue
+            v = _param(chosen[lab], key)
+            where = ("interior" if values[0] < v < values[-1] else
+                     "**bottom edge**" if v == values[0] else "**top edge**")
+            if where != "interior":
+                edges.append(f"{_name(lab)} {key} {v:g}")
+            cells.append(f"{key} {v:g} of {', '.join(f'{x:g}' for x in values)}: {where}")
+        if cells:
+            out.append(f"| {_name(lab)} | " + "; ".join(cells) + " |")
+    if not out:
+        return [], edges
+    return ["| series | chosen value of each swept parameter, its grid, where it lies |",
+            "|---|---|"] + out, edges
+
+
+def _k_md(c, rows):
+    """The k stage: per series that tried several k at one size, each k's mean there (at the
+    setting the others share)."""
+    out = []
+    for lab in _order(sorted({r["label"] for r in rows})):
+        mine = [r for r in rows if r["label"] == lab]
+        ks = sorted({int(_param(r, "k")) for r in mine if _param(r, "k") is not None})
+        if len(ks) < 2:
+            continue
+        size = max({r["n_episodes"] for r in mine if int(_param(r, "k")) != ks[len(ks) // 2]}
+                   or {None}, key=lambda n: n or 0)
+        if size is None:
+            continue
+        other = next(r for r in mine if r["n_episodes"] == size and not r["competes"])
+        shared = {key: _param(other, key) for key in _SWEPT if key != "k"}
+        cells = []
+        for k in ks:
+            vals = [r["mean_return"] for r in mine if r["n_episodes"] == size
+                    and int(_param(r, "k")) == k
+                    and all(_param(r, key) == v for key, v in shared.items())]
+            cells.append(f"{_f(np.mean(vals))} ± {_f(np.std(vals), like=np.mean(vals))} "
+                         f"({len(vals)})" if vals else "")
+        chosen = {int(_param(r, "k")) for r in mine if r["chosen"]}
+        at = ", ".join(f"{key} {v:g}" for key, v in shared.items() if v is not None) or "—"
+        out.append(f"| {_name(lab)} | {size} | {at} | " + " | ".join(cells) + " | "
+                   f"{', '.join(map(str, sorted(chosen)))} |")
+        head = ks
+    if not out:
+        return []
+    return (["| series | n | at | " + " | ".join(f"k = {k}" for k in head) + " | chosen k |",
+             "|---|---|---|" + "---|" * len(head) + "---|"] + out)
+
+
+def _neural_md(c, rows):
+    """The neural row against exact TSDL (its chosen setting, and the neural cells' own setting
+    on the same seeds) and L2, at each size the neural series ran."""
+    if not c.has("tsdl_neural", "tsdl"):
+        return []
+    neural = [r for r in rows if r["label"] == "tsdl_neural" and r["chosen"]]
+    same = {key: _param(neural[0], key) for key in _SWEPT}
+    out = ["| n | neural (seeds) | exact, chosen | exact, same setting and seeds | L2, chosen "
+           "| neural / exact | within one std of exact |",
+           "|---|---|---|---|---|---|---|"]
+    for n in c.ns("tsdl_neural"):
+        seeds = {r["seed"] for r in neural if r["n_episodes"] == n}
+        twin = [r["mean_return"] for r in rows if r["label"] == "tsdl" and r["n_episodes"] == n
+                and r["seed"] in seeds and all(_param(r, k) == v for k, v in same.items())]
+        m, e = c.mean("tsdl_neural", n), c.mean("tsdl", n)
+        ratio = m / e if e > 0 else e / m if m < 0 else float("nan")
+        within = "yes" if abs(m - e) <= c.std("tsdl", n) else "no"
+        l2 = _pm(c, "l2", n) if n in c.ns("l2") else ""
+        twin_s = f"{_f(np.mean(twin))} ± {_f(np.std(twin), like=np.mean(twin))}" if twin else ""
+        out.append(f"| {n} | {_pm(c, 'tsdl_neural', n)} ({len(seeds)}) | {_pm(c, 'tsdl', n)} | "
+                   f"{twin_s} | {l2} | {ratio:.2f} | {within} |")
+    setting = ", ".join(f"{k} {v:g}" for k, v in same.items() if v is not None)
+    return out + ["", f"Neural cells: {setting}; neural / exact is the ratio of the means "
+                  f"(for negative returns, exact / neural, so that 1 is level and less is "
+                  f"worse)."]
 
 
 def _table61_md(rows):
@@ -552,9 +668,11 @@ def _table61_md(rows):
     return lines
 
 
-def render(runs, table61, notes, figures_of):
+def render(runs, table61, notes, figures_of, previous=None):
     """The markdown text. ``runs``: domain -> rows of runs.csv; ``table61``: rows of
-    table61.csv (or None); ``notes``: claim id -> text; ``figures_of(domain)``: [(name, link)]."""
+    table61.csv (or None); ``notes``: claim id -> text; ``figures_of(domain)``: [(name, link)];
+    ``previous``: (label, {claim id: verdict}) of an earlier report, for a column that shows
+    where the verdicts changed (None: no such column)."""
     curves = {d: Curves(rows) for d, rows in runs.items()}
     verdicts = [(c, *judge(c, curves.get(c.domain), table61)) for c in CLAIMS]
     counts = {v: sum(1 for _, verdict, _ in verdicts if verdict == v)
@@ -582,12 +700,24 @@ def render(runs, table61, notes, figures_of):
                   f"{', '.join(map(str, seeds))} | "
                   f"{', '.join(map(str, sorted({r['test_episodes'] for r in rows})))} | "
                   f"{len(runs[d])} |")
-    md += ["", "## Claims of chapter 6", "",
-           "| claim | the thesis | measured | verdict | what was tried / likely reason |",
-           "|---|---|---|---|---|"]
+    prev_label, prev = previous or (None, {})
+    md += ["", "## Claims of chapter 6", ""]
+    if previous:
+        changed = [c.id for c, v, _ in verdicts if prev.get(c.id) not in (None, v)]
+        md += [f"The column *{prev_label}* holds the verdicts of the earlier report; "
+               f"{len(changed)} changed ({', '.join(f'`{i}`' for i in changed) or 'none'}).",
+               ""]
+    extra = f" {prev_label} |" if previous else ""
+    md += ["| claim | the thesis | measured | verdict |" + extra +
+           " what was tried / likely reason |",
+           "|---|---|---|---|" + ("---|" if previous else "") + "---|"]
     for c, verdict, sentence in verdicts:
+        was = ""
+        if previous:
+            p = prev.get(c.id, "—")
+            was = f" {p}{' (changed)' if p not in ('—', verdict) else ''} |"
         md.append(f"| {_TITLES[c.domain]}: `{c.id}` | {_cell(c.thesis)} | {_cell(sentence)} | "
-                  f"**{verdict}** | {_cell(notes.get(c.id))} |")
+                  f"**{verdict}** |{was} {_cell(notes.get(c.id))} |")
     md += ["", "How each verdict is computed (tsdl_torch/experiments/report.py, `CLAIMS`; means "
            "and stds are over seeds of the cells' mean test returns, chosen settings only; n/a "
            "where the sweep did not run a series the rule reads):", ""]
@@ -598,6 +728,20 @@ def render(runs, table61, notes, figures_of):
         md += ["", f"## {_TITLES[d]}", ""]
         md += [f"![{name}]({link})" for name, link in figures_of(d)]
         md += ["", "Mean test return (mean ± std over seeds):", ""] + _domain_table(curves[d])
+        grids, edges = _grids_md(runs[d])
+        if grids:
+            md += ["", "Chosen settings against their grids (the grid of a series is every "
+                   "value its cells tried; k's at the size where it was chosen):", ""] + grids
+            if edges:
+                md += ["", f"At an edge of its grid: {'; '.join(edges)}."]
+        ks = _k_md(curves[d], runs[d])
+        if ks:
+            md += ["", "k, chosen at one size (mean ± std over seeds, and the seeds), every k "
+                   "at the best setting of the middle k there:", ""] + ks
+        neural = _neural_md(curves[d], runs[d])
+        if neural:
+            md += ["", "The neural distance (TSDL-DkNN on the network alone) against the exact "
+                   "one:", ""] + neural
         if d == "lunarlander":
             md += ["", "Max test return (mean ± std over seeds; fig 6.5c):", ""]
             md += _domain_table(curves[d], "max_return")
@@ -621,7 +765,8 @@ def write_report(cfg):
                  Path(os.path.relpath(root / domain / name, output.parent)).as_posix())
                 for name in _FIGURES if (root / domain / name).exists()]
 
-    text, verdicts = render(runs, table61, notes, figures_of)
+    previous = load_previous(cfg.previous)
+    text, verdicts = render(runs, table61, notes, figures_of, previous)
     with atomic_path(output) as tmp:
         tmp.write_text(text)
     return dict(output=str(output), domains=sorted(runs), table61=table61 is not None,
