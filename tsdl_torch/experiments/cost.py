@@ -3,8 +3,9 @@
 A cell with n training episodes and T test episodes costs about ``a * n + b * T + OVERHEAD_S``
 CPU seconds (one thread), with ``a`` and ``b`` per domain and method measured by
 ``bench/experiment_cells.py`` (the table in ``docs/experiments.md``; "assumed" there where not
-measured). A neural cell also pays its fit, which runs to its ``fit_seconds`` time limit, and the
-set-up of its training pairs. Sparsification (Algorithm 2, ``sparsify_eta``) is not in the
+measured). A neural cell also pays its fit (to its ``fit_seconds`` time limit, or its
+``fit_steps`` at the measured seconds per step where it has no limit) and the set-up of its
+training pairs. Sparsification (Algorithm 2, ``sparsify_eta``) is not in the
 measured costs. ``python -m train.experiments --estimate [--quick] ...`` prints
 the estimate of any sweep config, so the profile sizes in the docs can be checked rather than
 trusted.
@@ -32,6 +33,9 @@ CELL_COST = {
                         trpo=(0.07, 0.06), ppo_zoo=(0.02, 0.06), trpo_zoo=(0.05, 0.06),
                         tsdl_neural=(0.03, 0.40)),
 }
+#: CPU seconds per optimisation step of a neural fit (one thread), for fits without a time limit
+#: (measured: a CartPole cell at n = 100, 4,000 steps, 649 CPU s in all).
+NEURAL_STEP_S = 0.15
 #: Start-up of a worker's cell (imports are shared, the env and the logger are not).
 OVERHEAD_S = 0.5
 #: A neural cell's training-pair set-up and network-based DkNN tables, beyond its fit (measured:
@@ -52,8 +56,10 @@ def cell_seconds(cell):
     if a is None:
         return None
     seconds = a * cell.n_episodes + b * cell.test_episodes + OVERHEAD_S
-    if cell.method == "tsdl_neural":  # the fit runs to its time limit (fit_steps is not reached)
-        seconds += cell.params["fit_seconds"] + NEURAL_SETUP_S
+    if cell.method == "tsdl_neural":  # a time limit is reached before fit_steps, if there is one
+        limit = cell.params["fit_seconds"]
+        fit = cell.params["fit_steps"] * NEURAL_STEP_S
+        seconds += (fit if limit is None else min(limit, fit)) + NEURAL_SETUP_S
     return seconds
 
 
