@@ -587,9 +587,13 @@ def _k_md(c, rows):
         ks = sorted({int(_param(r, "k")) for r in mine if _param(r, "k") is not None})
         if len(ks) < 2:
             continue
-        size = max({r["n_episodes"] for r in mine if int(_param(r, "k")) != ks[len(ks) // 2]}
-                   or {None}, key=lambda n: n or 0)
-        if size is None:
+        # the size where k was chosen: the one with the losers' cells (or else the most k)
+        by_size = defaultdict(set)
+        for r in mine:
+            by_size[r["n_episodes"]].add((int(_param(r, "k")), r["competes"]))
+        size = max(by_size, key=lambda n: (any(not c for _, c in by_size[n]),
+                                           len({k for k, _ in by_size[n]})))
+        if not any(not c for _, c in by_size[size]):
             continue
         other = next(r for r in mine if r["n_episodes"] == size and not r["competes"])
         shared = {key: _param(other, key) for key in _SWEPT if key != "k"}
