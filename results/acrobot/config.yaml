@@ -1,10 +1,13 @@
 add_methods: null
 backend: process
-domain: all
+domain: acrobot
 epsilon_factors: null
 first_seed: 0
+k_size: null
 ks: null
-method_params: null
+method_params:
+  l2:
+    k: 5
 methods: null
 n_seeds: null
 n_workers: null

@@ -1,13 +1,14 @@
 add_methods: null
 backend: process
-domain: all
+domain: catcher
 epsilon_factors: null
 first_seed: 0
+k_size: null
 ks: null
 method_params: null
 methods: null
 n_seeds: null
-n_workers: null
+n_workers: 2
 plots: true
 profile: full
 progress: true

@@ -1,10 +1,15 @@
 add_methods: null
 backend: process
-domain: all
+domain: pendulum
 epsilon_factors: null
 first_seed: 0
+k_size: null
 ks: null
-method_params: null
+method_params:
+  l2:
+    k: 5
+  tsdl:
+    k: 5
 methods: null
 n_seeds: null
 n_workers: null
