@@ -379,8 +379,8 @@ def test_profile_overrides_restrict_costly_series_and_config_keys_win(tmp_path):
     assert {(c.params["epsilon"], c.params["k"], c.params["fit_steps"], c.params["fit_seconds"])
             for c in neural} == {(0.05, 5, 4000, None)}  # the library's training budget
     cartpole = Counter(e.label for e in plan(full, "cartpole"))
-    # tsdl: 4 epsilons at every size with the middle k, then k = 3 and 10 at n = 100 only
-    assert cartpole["tsdl_neural"] == 6 and cartpole["tsdl"] == 8 * 10 * 4 + 2 * 10
+    # tsdl: 5 epsilons at every size with the middle k, then k = 3 and 10 at n = 100 only
+    assert cartpole["tsdl_neural"] == 6 and cartpole["tsdl"] == 8 * 10 * 5 + 2 * 10
     # Acrobot's own, wider epsilon grid for tsdl; its other DkNN series keep the profile's.
     acro = plan(full, "acrobot")
     assert sorted({e.cell.params["epsilon"] for e in acro if e.label == "tsdl"}) == [

@@ -188,8 +188,9 @@ PROFILES = {
         methods=_with(_THESIS, dict(_VARIANTS, **{d: ("tsdl_neural",) + _VARIANTS.get(d, ())
                                                   for d in DOMAIN_ORDER})),
         overrides=dict(
-            # CartPole's best epsilon lay at the top of 0.8-1.25 x (0.3125).
-            cartpole=dict(tsdl=Override(epsilon_factors=(0.8, 1.0, 1.25, 1.5625)),
+            # CartPole's best epsilon lay at the top of 0.8-1.25 x (0.3125), and then at the top
+            # of 0.8-1.5625 x (0.390625): the grid's second and last extension.
+            cartpole=dict(tsdl=Override(epsilon_factors=(0.8, 1.0, 1.25, 1.5625, 1.953125)),
                           **_neural_overrides("cartpole")),
             catcher=_neural_overrides("catcher"),
             # Acrobot's best epsilon lay at the top of the 0.8-1.25 grid (at n = 100: -335,
