@@ -727,3 +727,31 @@ def test_report_grids_k_stage_neural_row_and_earlier_verdicts(tmp_path):
     prev.write_text("label: before\nverdicts: {cartpole_near_200: maybe}\n")
     with pytest.raises(ValueError, match="unknown claim ids or verdicts"):
         write_report(cfg)
+
+
+def test_report_k_stage_after_the_won_k_ran_everywhere(tmp_path):
+    """Once another k won at n = 100 and ran over the whole epsilon grid (stage 3), the base
+    k's losing cells lie at every epsilon: the k table stays at the setting where every k ran."""
+    from tsdl_torch.experiments import ReportConfig, write_report
+    results = synthetic_results()
+    base = [r for r in results["cartpole"] if r["label"] == "tsdl" and r["chosen"]]
+    rows = []
+    for r in base:
+        for e, d in ((0.2, 9), (0.25, 9), (0.3125, 0)):  # stage 1 (k = 5, now losers) and 3
+            for k, dk in ((5, 0), (10, 2)):
+                rows.append(dict(r, param_k=k, param_epsilon=e, setting=f"epsilon={e},k={k}",
+                                 competes=k == 10, chosen=k == 10 and e == 0.3125,
+                                 mean_return=r["mean_return"] - d + dk,
+                                 cell_id=f"{r['cell_id']}-{e}-{k}"))
+        if r["n_episodes"] == 100:  # stage 2: k = 3 at the best epsilon of stage 1
+            rows.append(dict(r, param_k=3, param_epsilon=0.3125, setting="epsilon=0.3125,k=3",
+                             competes=False, chosen=False, mean_return=r["mean_return"] - 4,
+                             cell_id=r["cell_id"] + "-k3"))
+    results["cartpole"] = rows + [r for r in results["cartpole"] if r["label"] != "tsdl"]
+    write_results(tmp_path / "results", results)
+    cfg = load_config(ReportConfig, overrides=[f"results_root={tmp_path / 'results'}",
+                                               f"output={tmp_path / 'r.md'}", "notes=null"])
+    write_report(cfg)
+    md = (tmp_path / "r.md").read_text()
+    assert "| TSDL-DkNN | 100 | epsilon 0.3125 | 181.0 ± 5.0 (2) | 185.0 ± 5.0 (2) | " \
+           "187.0 ± 5.0 (2) | 10 |" in md

@@ -595,8 +595,14 @@ def _k_md(c, rows):
                                            len({k for k, _ in by_size[n]})))
         if not any(not c for _, c in by_size[size]):
             continue
-        other = next(r for r in mine if r["n_episodes"] == size and not r["competes"])
-        shared = {key: _param(other, key) for key in _SWEPT if key != "k"}
+        # the setting of stage 2: the one where every k ran (once the won k has run over the
+        # whole grid, the base k's losing cells lie at every setting, not only at that one)
+        ks_at = defaultdict(set)
+        for r in mine:
+            if r["n_episodes"] == size:
+                ks_at[tuple((key, _param(r, key)) for key in _SWEPT if key != "k")].add(
+                    int(_param(r, "k")))
+        shared = dict(max(ks_at, key=lambda s: len(ks_at[s])))
         cells = []
         for k in ks:
             vals = [r["mean_return"] for r in mine if r["n_episodes"] == size
