@@ -5,9 +5,7 @@ epsilon_factors: null
 first_seed: 0
 k_size: null
 ks: null
-method_params:
-  l2:
-    k: 5
+method_params: null
 methods: null
 n_seeds: null
 n_workers: null

@@ -8,7 +8,7 @@ ks: null
 method_params: null
 methods: null
 n_seeds: null
-n_workers: 2
+n_workers: null
 plots: true
 profile: full
 progress: true
