@@ -187,3 +187,21 @@ def test_n_neighbors_adds_the_k_nearest_rule_to_the_epsilon_ball():
             np.testing.assert_allclose(K[a, b], np.linalg.norm(S[a] - S[b]) / longest[a])
     with pytest.raises(ValueError, match="n_neighbors must be >= 1"):
         T.TSDLGraph.build(batch, 0.15, n_neighbors=0)
+
+
+def test_nodes_are_numbered_so_that_edges_join_near_numbers(rng):
+    # the build numbers nodes in its KD-tree's leaf order, so a search reads its per-node
+    # arrays locally; np.unique's lexicographic order puts a state's neighbours in y ~ a
+    # column of states away
+    batch = random_walks(rng, n_walks=200, steps=50)
+    g = T.TSDLGraph.build(batch, 0.05)
+    coo = g.adjacency_.tocoo()
+    rank = np.empty(g.n_nodes, np.int64)
+    rank[np.lexsort(g.states_.T[::-1])] = np.arange(g.n_nodes)
+    gap = np.median(np.abs(coo.row - coo.col))
+    lexicographic = np.median(np.abs(rank[coo.row] - rank[coo.col]))
+    assert gap * 4 < lexicographic
+    # the numbering is a relabelling: every observed state still finds its node
+    np.testing.assert_array_equal(g.states_[g.node_of(batch.observations)], batch.observations)
+    np.testing.assert_array_equal(g.states_[g.sample_nodes_], batch.observations)
+    np.testing.assert_array_equal(g.states_[g.next_nodes_], batch.next_observations)

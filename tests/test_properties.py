@@ -165,8 +165,9 @@ def test_binary_weighting_equals_breadth_first_search(batch, epsilon, directed):
     np.testing.assert_array_equal(D, _bfs_hops(g.adjacency_))
     assume(_away_from_boundary(g.states_, epsilon))
     states, edges = _algorithm1_edges(batch, epsilon, directed)
-    np.testing.assert_array_equal(states, g.states_)
-    np.testing.assert_array_equal(D, _bfs_over(len(states), edges))
+    node = g.node_of(states)  # the graph numbers its nodes in its own order
+    np.testing.assert_array_equal(np.sort(node), np.arange(g.n_nodes))
+    np.testing.assert_array_equal(D[np.ix_(node, node)], _bfs_over(len(states), edges))
 
 
 @FAST

@@ -98,7 +98,8 @@ class TSDLGraph:
         over transitions); an epsilon-edge never replaces a transition edge. Under proportional
         weighting a transition that does not move the state (``s == s'``) gives no epsilon-edges,
         since its weights would divide by zero (``d_t = 0``); binary weighting needs no ``d_t``
-        and gives them. Neighbourhoods come from a KD-tree.
+        and gives them. Neighbourhoods come from a KD-tree, and the nodes are numbered in its
+        leaf order (not sorted): use :meth:`node_of` to find a state's node.
         """
         if not isinstance(transitions, Transitions):
             raise ValueError(f"transitions must be a Transitions batch; got {type(transitions).__name__}")
@@ -160,6 +161,13 @@ class TSDLGraph:
         if not directed:
             u, v, w = _dedupe(np.concatenate([u, v]), np.concatenate([v, u]),
                               np.concatenate([w, w]), np.zeros(2 * len(u), np.int8))
+        # Number the nodes in the KD-tree's leaf order: states near in space get near numbers,
+        # so a search's reads of its per-node arrays stay local (one search of a 1M-node maze:
+        # 1.8x faster than in np.unique's lexicographic order; bench/graph_order.py).
+        order = tree.indices
+        rank = np.empty(n_nodes, np.int64)
+        rank[order] = np.arange(n_nodes)
+        states, src, dst, u, v = states[order], rank[src], rank[dst], rank[u], rank[v]
         adjacency = _csr(u, v, w, n_nodes)
         params = dict(epsilon=float(epsilon), weighting=weighting, directed=bool(directed),
                       standardize=bool(standardize))
