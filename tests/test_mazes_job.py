@@ -63,7 +63,8 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
     assert [r["distance"] for r in rows] == ["exact", "neural"]
     assert all(0 <= float(r["success"]) <= 1 for r in rows)
-    assert (tmp_path / "results" / f"{name}_goals.png").exists()
+    assert all((tmp_path / "results" / f"{name}_{d}_goals.png").exists()
+               for d in ("exact", "neural"))
     assert json.loads((run / "goals" / "goals.json").read_text()).keys() == {"exact", "neural"}
     assert goals.main(args + ["episodes_per_task=1", "record=0"]) == 0  # rows replaced
     assert len(list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))) == 2

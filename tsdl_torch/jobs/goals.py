@@ -4,7 +4,7 @@ job saved, on OGBench's evaluation tasks.
 It reads the PointMaze job's run folder for the same config (``graph.pt``, ``model.pt``, the
 dataset), refitting nothing, and writes ``goals/`` in it (TensorBoard, ``goals.json``, the
 policies), a row per distance in ``results/pointmaze/goals.csv`` and a picture of a few
-trajectories over the maze (``results/pointmaze/<dataset>_goals.png``).
+trajectories over the maze per distance (``results/pointmaze/<dataset>_<distance>_goals.png``).
 """
 from __future__ import annotations
 
@@ -114,11 +114,12 @@ def run_goals(cfg: GoalJobConfig):
     run.metrics.update(dataset=name, results=out)
     results = Path(cfg.results_root)
     results.mkdir(parents=True, exist_ok=True)
-    if cfg.record:
-        fig = trajectory_figure(cfg, records)
+    if cfg.record:  # one picture per distance, so a run of one leaves the other's alone
         stem = name if cfg.seed == 0 else f"{name}-seed{cfg.seed}"
-        fig.savefig(results / f"{stem}_goals.png", dpi=80)
-        run.writer.add_figure("trajectories", fig, 0)
+        for dist_name, rec in records.items():
+            fig = trajectory_figure(cfg, {dist_name: rec})
+            fig.savefig(results / f"{stem}_{dist_name}_goals.png", dpi=80)
+            run.writer.add_figure(f"{dist_name}/trajectories", fig, 0)
     write_json(run.dir / "goals.json", out)
     append_rows(results / "goals.csv", [
         dict(dataset=name, seed=cfg.seed, distance=d, rule=made[d].rule, k=made[d].k,
