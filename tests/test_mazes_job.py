@@ -73,10 +73,13 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
     assert [(r["distance"], r["k_max"]) for r in rows] == [
         ("exact", "1024"), ("neural", "16"), ("exact", "16")]
-    # the reports of both jobs, from their result files
+    # the reports of both jobs, from their result files (another dataset seed's too)
+    (tmp_path / "results" / f"{name}-seed2.json").write_text(
+        (tmp_path / "results" / f"{name}.json").read_text())
     assert job.main(args + ["--report"]) == 0 and goals.main(args + ["--report"]) == 0
     distances = (tmp_path / "results" / "distances.md").read_text()
     assert f"| {name} | novel |" in distances and "## Cost" in distances
+    assert f"| {name}-seed2 | novel |" in distances
     report = (tmp_path / "results" / "goals.md").read_text()
     assert f"| {name} | exact (closest, 16, 1024, 20, 19) |" in report and "| 82 |" in report
     assert f"| {name} | neural (successor, 16, 16, 50, 0) |" in report

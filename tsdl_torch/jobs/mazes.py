@@ -384,10 +384,11 @@ def summary_table(m):
 
 # -- the report ------------------------------------------------------------------------------
 def write_report(results_root):
-    """``results_root/distances.md``: every dataset's results file as tables (the distances
-    against the truth, full and subsampled, by pair set and split; the stages' cost)."""
+    """``results_root/distances.md``: every dataset's results file (other dataset seeds' too,
+    ``<dataset>-seed<s>.json``) as tables (the distances against the truth, full and
+    subsampled, by pair set and split; the stages' cost)."""
     root = Path(results_root)
-    files = sorted(root.glob("pointmaze-*-v0.json"))
+    files = sorted(root.glob("pointmaze-*-v0*.json"))  # and <dataset>-seed<s>.json
     if not files:
         raise ValueError(f"no PointMaze results in {root} (python -m train.mazes writes them)")
     runs = {f.stem: json.loads(f.read_text()) for f in files}
