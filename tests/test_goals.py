@@ -76,6 +76,23 @@ def test_horizon_scores_a_later_state_of_the_episode():
     assert GoalReacher(T.L2Distance(), tr, k=2, rule="closest", horizon=3).act([0.0], [2.0]) == 0
 
 
+def test_closest_scores_are_the_least_over_each_rows_horizon():
+    # episodes of random lengths (ends sooner than the horizon too), against the running
+    # minimum over the next horizon rows, capped at each row's last one
+    from tsdl_torch.goals import _window_min
+    rng = np.random.default_rng(3)
+    ends = np.cumsum(rng.integers(1, 12, 60))
+    n, horizon = ends[-1], 5
+    run_end = ends[np.searchsorted(ends, np.arange(n), side="right")] - 1
+    last = np.minimum(np.arange(n) + horizon - 1, run_end)
+    values = rng.exponential(size=n)
+    values[rng.choice(n, 20)] = np.inf  # unreachable successors
+    ref = values.copy()
+    for t in range(1, horizon):
+        np.minimum(ref, values[np.minimum(np.arange(n) + t, last)], out=ref)
+    np.testing.assert_array_equal(_window_min(values, last), ref)
+
+
 def test_candidates_widen_where_the_nearest_stand_still():
     # 30 samples standing near 0 (action 0: no move) and, farther off, one that moves right
     rng = np.random.default_rng(0)

@@ -13,6 +13,7 @@ import time
 from collections import OrderedDict
 
 import numpy as np
+from numba import njit
 from scipy.spatial import cKDTree
 
 from ._checks import check_choice, check_scalar, check_states
@@ -161,10 +162,8 @@ class GoalReacher:
             self._sources = self.distance.sources(self.states_)
         d = self._sources.to(g[None])[:, 0]
         own, succ = d[self._obs_row], d[self._next_row]
-        if self.rule == "closest":  # the running minimum over each row's next horizon states
-            rows, score = np.arange(len(succ)), succ.copy()
-            for t in range(1, self.horizon):
-                np.minimum(score, succ[np.minimum(rows + t, self._ahead)], out=score)
+        if self.rule == "closest":  # the least over each row's next horizon states
+            score = _window_min(succ, self._ahead)
         else:
             score = succ[self._ahead]
         if self.rule == "progress":
@@ -257,6 +256,20 @@ class GoalReacher:
         tr = Transitions._from_payload(data["transitions"])
         return cls(object_from_payload(data["distance"], device), tr,
                    scale=arrays(data["scale"]), **data["params"])
+
+
+@njit(cache=True)
+def _window_min(values, last):
+    """``out[j] = min(values[j:last[j] + 1])`` (``last[j] >= j``): one pass, where numpy's
+    running minimum took ``horizon`` passes over a million rows (0.23 s a goal at 20)."""
+    out = np.empty(values.shape[0])
+    for j in range(values.shape[0]):
+        m = values[j]
+        for i in range(j + 1, last[j] + 1):
+            if values[i] < m:
+                m = values[i]
+        out[j] = m
+    return out
 
 
 def _later(tr, horizon):
