@@ -54,6 +54,13 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert m2["stages"]["graph"] == m["stages"]["graph"] and m2["graph"] == m["graph"]
     assert m2["stages"]["data"] == m["stages"]["data"]  # the collection's, not a reload's
     assert m2["stages"]["neural"] == m["stages"]["neural"]
+    # a run without the subsample and without the run's records (a fresh machine) keeps the
+    # results file's subsample
+    (run / "metrics.json").unlink()
+    assert job.main(args + ["subsample=0"]) == 0
+    m3 = json.loads((tmp_path / "results" / f"{name}.json").read_text())
+    np.testing.assert_equal(m3["subsample"], m["subsample"])
+    assert "sub_graph" in m3["stages"] and "neural" in m3["full"]["novel"]["all"]
 
     # the goal job reuses them: nothing refitted, one row per distance
     from train import goals
