@@ -19,7 +19,6 @@ import numpy as np
 
 import tsdl_torch as T
 from tsdl_torch import mazes
-from tsdl_torch._threads import set_threads
 
 
 def relabelled(g, order):
@@ -59,7 +58,7 @@ def main():
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
     a = p.parse_args()
-    set_threads(a.threads)
+    T.set_threads(a.threads)
     name = mazes.dataset_name(a.env, a.type)
     stem = name if a.seed == 0 else f"{name}-seed{a.seed}"
     path = os.path.join(a.data_dir, f"{stem}.npz")
