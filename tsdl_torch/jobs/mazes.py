@@ -361,15 +361,15 @@ def run_mazes(cfg: MazeJobConfig):
                 run.scalar(f"{set_name}/{dist_name}_spearman", rec["spearman"])
                 run.scalar(f"{set_name}/{dist_name}_median_rel_error", rec["median_rel_error"])
         record = {k: v for k, v in m.items() if k != "run_dir"}
-        earlier = results / f"{stem}.json"
-        if not cfg.subsample and earlier.exists():
+        result_file = results / f"{stem}.json"
+        if not cfg.subsample and result_file.exists():
             # a run without the subsample keeps the earlier one's: it does not depend on the
             # full graph or network (its own are fitted on the subsample)
-            keep = json.loads(earlier.read_text())
+            keep = json.loads(result_file.read_text())
             record.update({k: v for k, v in keep.items() if k.startswith("sub")})
             record["stages"] = {**{k: v for k, v in keep.get("stages", {}).items()
                                    if k.startswith("sub_")}, **record["stages"]}
-        write_json(earlier, record)
+        write_json(result_file, record)
     run.finish({f"hparam/{s}_{d}_spearman": m["full"][s]["all"][d]["spearman"]
                 for s in ("dataset", "novel") for d in ("exact", "neural")
                 if "full" in m and d in m["full"][s]["all"]})
