@@ -163,7 +163,8 @@ class TSDLGraph:
                               np.concatenate([w, w]), np.zeros(2 * len(u), np.int8))
         # Number the nodes in the KD-tree's leaf order: states near in space get near numbers,
         # so a search's reads of its per-node arrays stay local (one search of a 1M-node maze:
-        # 1.8x faster than in np.unique's lexicographic order; bench/graph_order.py).
+        # 1.6x faster than in np.unique's lexicographic order alone, 1.8x beside other jobs;
+        # bench/graph_order.py).
         order = tree.indices
         rank = np.empty(n_nodes, np.int64)
         rank[order] = np.arange(n_nodes)
