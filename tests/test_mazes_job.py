@@ -103,3 +103,15 @@ def test_maze_job_rejects_unknown_mazes(capsys):
     with pytest.raises(SystemExit):
         job.main(["env=pointmaze-huge-v0"])
     assert "pointmaze-medium-v0" in capsys.readouterr().err
+
+
+def test_maze_job_refuses_a_graph_built_with_another_epsilon(tmp_path, monkeypatch):
+    monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
+    args = TINY + [f"run_root={tmp_path / 'runs'}", "stages=[data,graph]"]
+    assert job.main(args) == 0
+    assert job.main(args) == 0  # the same neighbourhood: reused
+    with pytest.raises(ValueError, match=r"built with epsilon=0\.1, n_neighbors=8, but the "
+                                         r"config asks for epsilon=0\.2"):
+        job.main(args + ["epsilon=0.2"])
+    with pytest.raises(ValueError, match="n_neighbors=4"):
+        job.main(args + ["n_neighbors=4"])

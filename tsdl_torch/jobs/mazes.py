@@ -6,7 +6,8 @@ Stages (``stages=``), each resumable: a finished stage's output is reused by the
 * ``data``: the dataset by OGBench's protocol (:func:`tsdl_torch.mazes.collect_dataset`), made
   in seeded chunks of episodes under ``<data_dir>/<dataset>/`` and written in OGBench's layout
   as ``<data_dir>/<dataset>.npz`` with its ``-val.npz`` (a tenth more episodes, other seeds).
-* ``graph``: the TSDL graph (Algorithm 1, ``epsilon`` in raw xy units) -> ``graph.pt``.
+* ``graph``: the TSDL graph (Algorithm 1, ``epsilon`` in raw xy units) -> ``graph.pt``; a
+  saved graph of another ``epsilon`` or ``n_neighbors`` than the config's is refused.
 * ``neural``: a QuasimetricDistance fitted to it (resumable, ``checkpoint.pt``) -> ``model.pt``.
 * ``evaluate``: exact, neural, L2 and an Isomap-style undirected geodesic against
   :func:`~tsdl_torch.mazes.shortest_steps` on three pair sets (dataset states, novel positions
@@ -152,10 +153,20 @@ def subsample(tr, fraction, seed):
 def graph_of(cfg, tr, folder, stage, name):
     """The GraphDistance of ``tr`` (``folder/graph.pt``, built once)."""
     path = folder / "graph.pt"
+    eps, k = neighbourhood(cfg)
     if path.exists():
-        return load(path)
+        gd = load(path)
+        # the network and the results build on this graph: reusing one made with another
+        # neighbourhood would silently answer for the wrong config
+        saved = gd.graph.params
+        if (saved["epsilon"], saved.get("n_neighbors")) != (eps, k):
+            raise ValueError(
+                f"{path} was built with epsilon={saved['epsilon']}, n_neighbors="
+                f"{saved.get('n_neighbors')}, but the config asks for epsilon={eps}, "
+                f"n_neighbors={k}: give the run another run_name, or delete the run folder "
+                f"{folder} to rebuild its graph and network")
+        return gd
     with stage(f"{name}graph"):
-        eps, k = neighbourhood(cfg)
         g = TSDLGraph.build(tr, eps, n_neighbors=k)
         gd = GraphDistance(g, k_landmark=cfg.k_landmark)
     gd.save(path)
