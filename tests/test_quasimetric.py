@@ -596,3 +596,32 @@ def test_job_config_defaults_are_the_models():
     params = inspect.signature(QuasimetricDistance).parameters
     shared = ("head", "latent_dim", "hidden", "n_layers", "component_size", "reduction", "pool")
     assert {k: getattr(cfg, k) for k in shared} == {k: params[k].default for k in shared}
+
+
+@pytest.mark.parametrize("stage", ["encoder", "table"])
+def test_an_evaluation_that_spends_the_time_budget_ends_the_fit(stage, monkeypatch):
+    import time
+
+    from tsdl_torch.quasimetric import Trainer, TrainConfig
+    torch.manual_seed(0)
+    batch = one_way_chain()
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    m = QuasimetricDistance(1, latent_dim=16, hidden=32, n_layers=1)
+    limit = dict(time_limit=3.0) if stage == "encoder" else dict(table_time_limit=3.0)
+    cfg = TrainConfig(steps=10 if stage == "table" else 1000, warmup=1, eval_every=3,
+                      local_pairs=16, global_sources=4, global_dests=16, source_pool=8,
+                      holdout=0.0, eval_sources=3, eval_dests=8, table=stage == "table",
+                      table_steps=1000, table_dim=8, table_dests=8, **limit)
+    trainer = Trainer(m, gd, batch, cfg)
+    evaluate = trainer.evaluate
+
+    def slow_at_six(*args):  # the evaluation at stage step 6 runs past the budget
+        if trainer.stage_ == stage and trainer.stage_step_ == 6:
+            time.sleep(3.5)
+        return evaluate(*args)
+
+    monkeypatch.setattr(trainer, "evaluate", slow_at_six)
+    trainer.fit()
+    steps = [h.get("table_step", h["step"]) for h in trainer.history_ if (
+        "table_step" in h) == (stage == "table")]
+    assert steps == [3, 6]  # not a second evaluation of the same model at step 7

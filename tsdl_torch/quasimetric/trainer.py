@@ -390,6 +390,10 @@ class Trainer:
                 metrics = self.evaluate()
                 metrics.update(step=self.step_, seconds=time.perf_counter() - self._t0)
                 self._record(metrics)
+                # an evaluation that ran past the limit ends the fit here: the next step's
+                # would measure the same model again (at 1M states, about 200 s)
+                out_of_time = (cfg.time_limit is not None
+                               and time.perf_counter() - self._t0 > cfg.time_limit)
             self.callback.on_step(self, loss)
             if out_of_time:
                 break
@@ -451,6 +455,8 @@ class Trainer:
                 metrics.update(step=step0 + step, table_step=step,
                                seconds=seconds0 + time.perf_counter() - t0)
                 self._record(metrics)
+                out_of_time = (cfg.table_time_limit is not None  # as in the encoder stage
+                               and time.perf_counter() - t0 > cfg.table_time_limit)
             self.callback.on_step(self, loss.item())
             if out_of_time:
                 break
