@@ -115,3 +115,18 @@ def test_maze_job_refuses_a_graph_built_with_another_epsilon(tmp_path, monkeypat
         job.main(args + ["epsilon=0.2"])
     with pytest.raises(ValueError, match="n_neighbors=4"):
         job.main(args + ["n_neighbors=4"])
+
+
+def test_a_killed_maze_job_keeps_the_records_of_its_finished_stages(tmp_path, monkeypatch):
+    from tsdl_torch.jobs import mazes as impl
+    monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(impl, "network_of", killed)
+    with pytest.raises(KeyboardInterrupt):
+        job.main(TINY + [f"run_root={tmp_path / 'runs'}", "stages=[data,graph,neural]"])
+    run = tmp_path / "runs" / "pointmaze-medium-navigate-v0__mazes__0"
+    stages = json.loads((run / "metrics.json").read_text())["stages"]
+    assert set(stages) == {"data", "graph"} and stages["graph"]["seconds"] > 0

@@ -85,6 +85,8 @@ class Stages:
         rec = dict(seconds=time.perf_counter() - t0, peak_gb=_peak_rss_gb(),
                    peak_is_stage=exact)
         self.times[name] = rec
+        # at once, not at the end: a run killed in a later stage keeps this one's record
+        write_json(self.run.dir / "metrics.json", self.run.metrics)
         self.run.scalar(f"stage/{name}_seconds", rec["seconds"])
         self.run.scalar(f"stage/{name}_peak_gb", rec["peak_gb"])
         print(f"[{name}] {rec['seconds']:.1f} s, peak {rec['peak_gb']:.2f} GB", flush=True)
