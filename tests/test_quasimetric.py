@@ -598,16 +598,26 @@ def test_job_config_defaults_are_the_models():
     assert {k: getattr(cfg, k) for k in shared} == {k: params[k].default for k in shared}
 
 
+class FakeClock:
+    """A stand-in for the trainer's ``time`` module: seconds pass only when a test says so."""
+
+    def __init__(self):
+        self.now = 0.0
+
+    def perf_counter(self):
+        return self.now
+
+
 @pytest.mark.parametrize("stage", ["encoder", "table"])
 def test_an_evaluation_that_spends_the_time_budget_ends_the_fit(stage, monkeypatch):
-    import time
-
-    from tsdl_torch.quasimetric import Trainer, TrainConfig
+    from tsdl_torch.quasimetric import Trainer, TrainConfig, trainer as trainer_module
+    clock = FakeClock()
+    monkeypatch.setattr(trainer_module, "time", clock)
     torch.manual_seed(0)
     batch = one_way_chain()
     gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
     m = QuasimetricDistance(1, latent_dim=16, hidden=32, n_layers=1)
-    limit = dict(time_limit=3.0) if stage == "encoder" else dict(table_time_limit=3.0)
+    limit = dict(time_limit=5.0) if stage == "encoder" else dict(table_time_limit=5.0)
     cfg = TrainConfig(steps=10 if stage == "table" else 1000, warmup=1, eval_every=3,
                       local_pairs=16, global_sources=4, global_dests=16, source_pool=8,
                       holdout=0.0, eval_sources=3, eval_dests=8, table=stage == "table",
@@ -617,7 +627,7 @@ def test_an_evaluation_that_spends_the_time_budget_ends_the_fit(stage, monkeypat
 
     def slow_at_six(*args):  # the evaluation at stage step 6 runs past the budget
         if trainer.stage_ == stage and trainer.stage_step_ == 6:
-            time.sleep(3.5)
+            clock.now += 10.0
         return evaluate(*args)
 
     monkeypatch.setattr(trainer, "evaluate", slow_at_six)
@@ -625,3 +635,25 @@ def test_an_evaluation_that_spends_the_time_budget_ends_the_fit(stage, monkeypat
     steps = [h.get("table_step", h["step"]) for h in trainer.history_ if (
         "table_step" in h) == (stage == "table")]
     assert steps == [3, 6]  # not a second evaluation of the same model at step 7
+
+
+def test_the_time_limit_counts_the_fits_preparation(monkeypatch):
+    from tsdl_torch.quasimetric import Trainer, TrainConfig, trainer as trainer_module
+    clock = FakeClock()
+    monkeypatch.setattr(trainer_module, "time", clock)
+    torch.manual_seed(0)
+    batch = one_way_chain()
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    m = QuasimetricDistance(1, latent_dim=16, hidden=32, n_layers=1)
+    pair_data = trainer_module.PairData
+
+    def slow_pair_data(*args, **kwargs):  # as the targets' searches are at a million states
+        clock.now += 2.0
+        return pair_data(*args, **kwargs)
+
+    monkeypatch.setattr(trainer_module, "PairData", slow_pair_data)
+    cfg = TrainConfig(steps=1000, warmup=1, time_limit=1.0, eval_every=1000, local_pairs=16,
+                      global_sources=4, global_dests=16, source_pool=8, holdout=0.0,
+                      eval_sources=3, eval_dests=8)
+    trainer = Trainer(m, gd, batch, cfg).fit()
+    assert trainer.step_ == 1 and trainer.history_[-1]["seconds"] == 2.0

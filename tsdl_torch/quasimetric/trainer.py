@@ -35,8 +35,9 @@ class TrainConfig:
 
     steps: int = _f(4000, "optimisation steps (the learning-rate schedule spans them, or "
                     "time_limit when that comes first)", low=1)
-    time_limit: Optional[float] = _f(None, "stop after this many seconds of training", low=0,
-                                     low_open=True)
+    time_limit: Optional[float] = _f(None, "stop after this many seconds of the fit, counted "
+                                     "from the trainer's creation (the targets and splits it "
+                                     "draws first included)", low=0, low_open=True)
     lr: float = _f(2e-3, "peak learning rate (AdamW)", low=0, low_open=True)
     weight_decay: float = _f(0.0, "AdamW weight decay", low=0)
     warmup: int = _f(200, "linear warm-up steps, then cosine decay to lr / 20", low=0)
@@ -206,6 +207,7 @@ class Trainer:
                              f"model expects state_dim={model.dim}")
         if callback is not None and not isinstance(callback, FitCallback):
             raise ValueError(f"callback must be a FitCallback; got {type(callback).__name__}")
+        t0 = time.perf_counter()
         self.cfg = cfg = train_config(cfg, **options)
         self.model, self.gd, self.callback = model, graph_distance, callback or FitCallback()
         self.precision = resolve_precision(cfg.precision, model.device)
@@ -220,7 +222,9 @@ class Trainer:
                                       device=model.device)
         self.optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr,
                                            weight_decay=cfg.weight_decay)
-        self._clock, self._t0 = 0.0, None  # training seconds so far, read by the schedule
+        # the time budget counts from here: at 1M states the splits drawn above and the first
+        # pool take minutes, which a budget of the training loop alone left out
+        self._clock, self._t0 = 0.0, t0  # seconds of the fit so far, read by the schedule
         self.scheduler = torch.optim.lr_scheduler.LambdaLR(
             self.optimizer, lambda s: lr_factor(s, cfg, self._clock))
         self.history_, self.step_, self.stage_step_, self.stage_ = [], 0, 0, "encoder"
@@ -338,8 +342,6 @@ class Trainer:
         the step's loss."""
         if self.d_hi is None:
             self._start()
-        if self._t0 is None:
-            self._t0 = time.perf_counter()
         cfg = self.cfg
         if self.step_ > 0 and self.step_ % cfg.refresh_every == 0:
             self.data.refresh_pool(self.rng, cfg.source_pool, cfg.refresh_count)
@@ -376,7 +378,6 @@ class Trainer:
             self._start()
         bar = tqdm(total=cfg.steps, initial=self.step_, desc="fit quasimetric",
                    disable=not progress)
-        self._t0 = time.perf_counter()  # a resumed fit gets the whole time budget again
         self.model.train()
         while self.step_ < cfg.steps:
             loss = self.train_step()
