@@ -11,6 +11,10 @@ by the successor alone, default ``horizon - 1``). The distance is the one
 the same episodes for every variant), each task's, the mean steps to success, and the
 milliseconds a step.
 
+The override ``waypoints=N`` chains the neural or L2 distance through N waypoints drawn from
+the dataset (``tsdl_torch.WaypointDistance``, ``waypoint_k`` hops a state), as the goal job
+does with it.
+
 ``--walk STEP`` (the teleport maze): drop the transitions that move farther than STEP (the
 teleports' random jumps) and act on the exact graph rebuilt without them, so that the policy
 walks instead of betting on where a teleporter throws it.
@@ -63,7 +67,9 @@ def main():
         a.distance = f"exact, walking (steps <= {a.walk})"
     else:
         base = policies(cfg, tr, run)[a.distance]
-    print(f"{train.name}, {a.distance} distance, {a.episodes} episodes a task")
+    way = (f", chained through {len(base.distance.waypoints_)} waypoints"
+           if isinstance(base.distance, T.WaypointDistance) else "")
+    print(f"{train.name}, {a.distance} distance{way}, {a.episodes} episodes a task")
     print(f"{'rule':>10} {'k':>4} {'horizon':>7} {'k_max':>6} {'near':>5} {'success':>8}   "
           f"tasks 1-5            {'steps':>6} {'ms/step':>8}")
     for v in a.variants:

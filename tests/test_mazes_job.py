@@ -80,6 +80,11 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
     assert [(r["distance"], r["k_max"]) for r in rows] == [
         ("exact", "1024"), ("neural", "16"), ("exact", "16")]
+    assert goals.main(args + ["episodes_per_task=1", "record=0", "waypoints=40",
+                              "distances=[neural]"]) == 0  # the network through waypoints
+    rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
+    assert [(r["distance"], r["waypoints"]) for r in rows] == [
+        ("exact", "0"), ("neural", "0"), ("exact", "0"), ("neural", "40")]
     # the reports of both jobs, from their result files (another dataset seed's too)
     (tmp_path / "results" / f"{name}-seed2.json").write_text(
         (tmp_path / "results" / f"{name}.json").read_text())
@@ -90,6 +95,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     report = (tmp_path / "results" / "goals.md").read_text()
     assert f"| {name} | exact (closest, 16, 1024, 20, 19) |" in report and "| 82 |" in report
     assert f"| {name} | neural (successor, 16, 16, 50, 0) |" in report
+    assert f"| {name} | neural + 40 waypoints (successor, 16, 16, 50, 0) |" in report
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):

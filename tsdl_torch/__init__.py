@@ -7,7 +7,8 @@ that uses them.
 * data: :class:`Transitions`, :func:`collect`
 * the graph: :class:`TSDLGraph` (Algorithm 1), :func:`sparsify` (Algorithm 2)
 * distances, one interface: :class:`Distance`, :class:`GraphDistance`, :class:`L2Distance`,
-  :class:`QuasimetricDistance` (``tsdl_torch.quasimetric``)
+  :class:`QuasimetricDistance` (``tsdl_torch.quasimetric``); :class:`WaypointDistance` chains
+  any of them through short hops between waypoints
 * the policy: :class:`DkNN`, :func:`evaluate`
 * goals: :class:`GoalReacher` (acting toward a goal with any distance), :func:`evaluate_goals`
 * files: every fitted object has ``save(path)``; :func:`load` returns what a file holds
@@ -25,9 +26,10 @@ from .evaluation import evaluate
 from .goals import GoalReacher, evaluate_goals
 from .graph import TSDLGraph, sparsify
 from .quasimetric import QuasimetricDistance
+from .waypoints import WaypointDistance
 
 __all__ = ["Transitions", "collect", "TSDLGraph", "sparsify", "Distance", "NeighborIndex",
-           "GraphDistance", "L2Distance", "QuasimetricDistance", "load", "DkNN", "evaluate",
+           "GraphDistance", "L2Distance", "QuasimetricDistance", "WaypointDistance", "load", "DkNN", "evaluate",
            "GoalReacher", "evaluate_goals",
            "set_threads", "envs", "__version__"]
 

@@ -79,6 +79,40 @@ class SourceSet:
         """
         return self.distance.pairwise(self.X, Y)
 
+    def pairs(self, rows, Y, cols):
+        """Distances of listed pairs: from source ``rows[p]`` to ``Y[cols[p]]``.
+
+        This base answers through :meth:`to`, one target row at a time for each distinct
+        ``cols`` (a graph search each); the network and L2 answer pair by pair.
+
+        Shape:
+            rows, cols: ``(p,)`` int, Y: ``(m, d)`` -> ``(p,)`` float.
+        """
+        rows, cols, Y = self._pair_args(rows, Y, cols)
+        out = np.empty(len(rows))
+        order = np.argsort(cols, kind="stable")
+        starts = np.flatnonzero(np.r_[True, np.diff(cols[order]) != 0])
+        # distinct targets in blocks, so that a block's matrix stays near 16M entries
+        block = max(1, (1 << 24) // max(1, len(self)))
+        for b in range(0, len(starts), block):
+            lo, hi = starts[b], starts[b + block] if b + block < len(starts) else len(order)
+            p = order[lo:hi]
+            uc, at = np.unique(cols[p], return_inverse=True)
+            out[p] = self.to(Y[uc])[rows[p], at.reshape(-1)]
+        return out
+
+    def _pair_args(self, rows, Y, cols):
+        Y = self.distance._states(Y, "Y")
+        rows, cols = np.asarray(rows, np.int64).reshape(-1), np.asarray(cols, np.int64).reshape(-1)
+        if rows.shape != cols.shape:
+            raise ValueError(f"rows and cols must have the same length; got {len(rows)} and "
+                             f"{len(cols)}")
+        for name, a, n in (("rows", rows, len(self)), ("cols", cols, len(Y))):
+            if len(a) and (a.min() < 0 or a.max() >= n):
+                raise ValueError(f"{name} must index 0..{n - 1}; got values from {a.min()} to "
+                                 f"{a.max()}")
+        return rows, cols, Y
+
 
 class NeighborIndex:
     """k-nearest-target search over a fixed set of targets (made by ``Distance.index``)."""
@@ -138,6 +172,9 @@ class L2Distance(_Saveable, Distance):
     def pairwise(self, X, Y):
         return cdist(self._z(X, "X"), self._z(Y, "Y"))
 
+    def sources(self, X):
+        return _L2Sources(self, self._states(X, "X"))
+
     def index(self, targets):
         return _L2Index(self, self._z(targets, "targets"))
 
@@ -150,6 +187,13 @@ class L2Distance(_Saveable, Distance):
     @classmethod
     def _from_payload(cls, data, device=None):
         return cls(scale=arrays(data)["scale"])
+
+
+class _L2Sources(SourceSet):
+    def pairs(self, rows, Y, cols):
+        rows, cols, Y = self._pair_args(rows, Y, cols)
+        d = self.distance
+        return np.linalg.norm(d._z(self.X[rows], "X") - d._z(Y[cols], "Y"), axis=1)
 
 
 class _L2Index(NeighborIndex):

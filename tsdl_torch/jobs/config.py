@@ -17,6 +17,7 @@ from ..graph import WEIGHTINGS, TSDLGraph
 from ..goals import RULES as GOAL_RULES
 from ..goals import GoalReacher
 from ..quasimetric import HEADS, QuasimetricDistance, TrainConfig
+from ..waypoints import WaypointDistance
 
 _EPSILON_HELP = ("radius of the epsilon-neighbourhoods (Algorithm 1); default: the thesis's for "
                  f"the domain ({', '.join(f'{k} {v}' for k, v in THESIS_EPSILON.items())})")
@@ -209,5 +210,9 @@ class GoalJobConfig(MazeJobConfig):
     neural_k_max: Optional[int] = _f(None, "override: its k_max (None: goal_k, off)", low=1)
     neural_near_goal: Optional[float] = _f(0.0, "override: its near_goal (0: off; None: "
                                            "GoalReacher's default)", low=0)
+    waypoints: int = _f(0, "chain the neural (and L2) distance through this many waypoints "
+                        "drawn from the dataset (tsdl_torch.WaypointDistance; 0: off)", low=0)
+    waypoint_k: int = _f(default_of(WaypointDistance, "k"), "L2-nearest waypoints a state "
+                         "hops to", low=1)
     record: int = _f(2, "trajectories per task drawn over the maze", low=0)
 

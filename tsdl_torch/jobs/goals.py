@@ -20,12 +20,13 @@ from ..checkpoint import load
 from ..data import Transitions
 from ..distances import L2Distance
 from ..goals import GoalReacher, evaluate_goals
+from ..waypoints import WaypointDistance
 from .config import GoalJobConfig
 from .mazes import dataset_files
 from .runlog import Run
 
-_CSV = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal", "goal_seed",
-        "episodes_per_task",
+_CSV = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal", "waypoints",
+        "goal_seed", "episodes_per_task",
         "success", "task1", "task2", "task3", "task4", "task5", "steps_to_success",
         "seconds", "ms_per_step", "goal_seconds")
 
@@ -43,6 +44,9 @@ def policies(cfg, tr, run_dir):
                 raise ValueError(f"the goal job needs {path}: run python -m train.mazes with "
                                  f"the same config first")
             dist = load(path, device=cfg.device)
+        if name != "exact" and cfg.waypoints:
+            dist = WaypointDistance.from_transitions(dist, tr, cfg.waypoints, k=cfg.waypoint_k,
+                                                     seed=cfg.seed)
         if name == "neural":
             kw = dict(rule=cfg.neural_rule, k_max=cfg.neural_k_max, horizon=cfg.neural_horizon,
                       near_goal=cfg.neural_near_goal)
@@ -124,6 +128,7 @@ def run_goals(cfg: GoalJobConfig):
     append_rows(results / "goals.csv", [
         dict(dataset=name, seed=cfg.seed, distance=d, rule=made[d].rule, k=made[d].k,
              k_max=made[d].k_max, near_goal=made[d].near_goal, horizon=made[d].horizon,
+             waypoints=_waypoints(made[d].distance),
              goal_seed=cfg.goal_seed, episodes_per_task=cfg.episodes_per_task,
              ms_per_step=1000 * r["seconds_per_step"],
              **{k: r[k] for k in _CSV if k in r}) for d, r in out.items()])
@@ -131,10 +136,15 @@ def run_goals(cfg: GoalJobConfig):
     return out
 
 
+def _waypoints(distance):
+    return len(distance.waypoints_) if isinstance(distance, WaypointDistance) else 0
+
+
 def _fill_old(row):
     """A row of goals.csv written before a column was: dataset seed 0, no widening, no near
-    goal (GoalReacher then scored by the horizon everywhere)."""
+    goal (GoalReacher then scored by the horizon everywhere), no waypoints."""
     row["seed"] = row.get("seed") or "0"
+    row["waypoints"] = row.get("waypoints") or "0"
     row["k_max"] = row.get("k_max") or row["k"]
     row["near_goal"] = row.get("near_goal") or "0.0"
 
@@ -144,7 +154,7 @@ def append_rows(path, rows):
     distance, rule, k, k_max, horizon, near_goal, goal seed): the same policy on the same
     episodes."""
     key = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal",
-           "goal_seed")
+           "waypoints", "goal_seed")
     old = []
     if path.exists():
         with open(path, newline="") as fh:
@@ -188,7 +198,7 @@ def write_report(results_root):
     for r in rows:
         _fill_old(r)
         by[tuple(r[k] for k in ("dataset", "distance", "rule", "k", "k_max", "horizon",
-                                "near_goal"))].append(r)
+                                "near_goal", "waypoints"))].append(r)
     methods = list(next(iter(ANCHORS.values())))
     out = ["# PointMaze goal reaching: success (%) on OGBench's five evaluation tasks", "",
            "Written by `python -m train.goals --report` from `results/pointmaze/goals.csv`. "
@@ -200,7 +210,9 @@ def write_report(results_root):
            "steps to success | "
            "ms a step | " + " | ".join(methods) + " |",
            "|---|---|---|---|---|---|" + "---|" * len(methods)]
-    for (dataset, dist, rule, k, k_max, horizon, near), rs in sorted(by.items()):
+    for (dataset, dist, rule, k, k_max, horizon, near, way), rs in sorted(by.items()):
+        if way != "0":
+            dist = f"{dist} + {way} waypoints"
         mean = lambda key: np.mean([float(r[key]) for r in rs])  # noqa: E731
         anchors = ANCHORS.get(dataset, {})
         tasks = " ".join(f"{100 * mean(f'task{t}'):.0f}" for t in range(1, 6))

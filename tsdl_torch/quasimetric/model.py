@@ -279,6 +279,27 @@ class LatentSources(SourceSet):
                                                                       *model._iqe_args())
         return _routed_pairwise(model, self.Z, ZY, self.rows, ry)
 
+    @torch.no_grad()
+    def pairs(self, rows, Y, cols):
+        """Pair by pair through the head on the sources' latents (see ``SourceSet.pairs``);
+        through the table where both ends are table states."""
+        rows, cols, Y = self._pair_args(rows, Y, cols)
+        model = self.distance
+        ZY, ry = model.latents(Y), model.table_rows(Y)
+        both = (self.rows[rows] >= 0) & (ry[cols] >= 0)
+        out = np.empty(len(rows))
+        if both.any():
+            T = model.table.latents_numpy()
+            out[both] = model.table.latent_pairs(T, T, self.rows[rows[both]],
+                                                 ry[cols[both]])
+        rest = ~both
+        if self._sorted is not None:  # the sorted coordinates, as in `to`
+            out[rest] = float(model.log_scale.exp()) * _kernels.iqe_pairs(
+                *self._sorted, ZY, rows[rest], cols[rest], *model._iqe_args())
+        else:
+            out[rest] = model.latent_pairs(self.Z, ZY, rows[rest], cols[rest])
+        return out
+
 
 class StateSet:
     """Distances among a fixed set of states; see :meth:`QuasimetricDistance.state_set`."""
