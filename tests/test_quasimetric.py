@@ -657,3 +657,33 @@ def test_the_time_limit_counts_the_fits_preparation(monkeypatch):
                       eval_sources=3, eval_dests=8)
     trainer = Trainer(m, gd, batch, cfg).fit()
     assert trainer.step_ == 1 and trainer.history_[-1]["seconds"] == 2.0
+
+
+def test_the_fit_stops_in_time_for_its_final_evaluation(monkeypatch):
+    from tsdl_torch.quasimetric import Trainer, TrainConfig, trainer as trainer_module
+    clock = FakeClock()
+    monkeypatch.setattr(trainer_module, "time", clock)
+    torch.manual_seed(0)
+    batch = one_way_chain()
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    m = QuasimetricDistance(1, latent_dim=16, hidden=32, n_layers=1)
+    cfg = TrainConfig(steps=1000, warmup=1, time_limit=10.0, eval_every=2, local_pairs=16,
+                      global_sources=4, global_dests=16, source_pool=8, holdout=0.0,
+                      eval_sources=3, eval_dests=8)
+    trainer = Trainer(m, gd, batch, cfg)
+    step, evaluate = trainer.train_step, trainer.evaluate
+
+    def timed_step():  # a second a step, three an evaluation
+        clock.now += 1.0
+        return step()
+
+    def timed_evaluation(*args):
+        clock.now += 3.0
+        return evaluate(*args)
+
+    monkeypatch.setattr(trainer, "train_step", timed_step)
+    monkeypatch.setattr(trainer, "evaluate", timed_evaluation)
+    trainer.fit()
+    # steps 1-2, evaluation (t = 5), steps 3-4, evaluation (t = 10): no time for a third
+    assert [h["step"] for h in trainer.history_] == [2, 4]
+    assert trainer.history_[-1]["seconds"] == 10.0

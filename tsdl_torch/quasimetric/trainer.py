@@ -120,6 +120,12 @@ class FitCallback:
         """After a stage (``"encoder"`` or ``"table"``) has run its steps or its time."""
 
 
+def _spent(t0, limit, reserve=0.0):
+    """Whether a time budget of ``limit`` seconds from ``t0`` (None: none) has less than
+    ``reserve`` seconds left."""
+    return limit is not None and time.perf_counter() - t0 + reserve > limit
+
+
 def lr_factor(step, cfg, elapsed=0.0):
     """Linear warm-up, then cosine decay to 1/20 over ``steps`` or, when ``time_limit`` comes
     first, over the time budget (``elapsed`` seconds so far): a time-limited fit must still end
@@ -379,22 +385,23 @@ class Trainer:
         bar = tqdm(total=cfg.steps, initial=self.step_, desc="fit quasimetric",
                    disable=not progress)
         self.model.train()
+        reserve = 0.0  # the last evaluation's seconds: the fit stops in time for its final one
         while self.step_ < cfg.steps:
             loss = self.train_step()
             bar.update(1)
             if self.step_ % 50 == 0:
                 bar.set_postfix(loss=f"{loss:.3g}")
-            out_of_time = (cfg.time_limit is not None
-                           and time.perf_counter() - self._t0 > cfg.time_limit)
+            out_of_time = _spent(self._t0, cfg.time_limit, reserve)
             if cfg.evaluate and (self.step_ % cfg.eval_every == 0 or self.step_ == cfg.steps
                                  or out_of_time):
+                t_eval = time.perf_counter()
                 metrics = self.evaluate()
                 metrics.update(step=self.step_, seconds=time.perf_counter() - self._t0)
                 self._record(metrics)
-                # an evaluation that ran past the limit ends the fit here: the next step's
-                # would measure the same model again (at 1M states, about 200 s)
-                out_of_time = (cfg.time_limit is not None
-                               and time.perf_counter() - self._t0 > cfg.time_limit)
+                reserve = time.perf_counter() - t_eval
+                # an evaluation that leaves too little time for another ends the fit: the next
+                # step's would measure the same model again (at 1M states, 100-200 s)
+                out_of_time = _spent(self._t0, cfg.time_limit, reserve)
             self.callback.on_step(self, loss)
             if out_of_time:
                 break
@@ -431,6 +438,7 @@ class Trainer:
         frozen = {}  # the encoder does not change in this stage: its latents and kNN metrics once
         bar = tqdm(total=cfg.table_steps, desc="fit table", disable=not progress)
         t0 = time.perf_counter()
+        reserve = 0.0  # as in the encoder stage
         for step in range(1, cfg.table_steps + 1):
             for group in opt.param_groups:
                 group["lr"] = cfg.table_lr * lr_factor(step - 1, tcfg, time.perf_counter() - t0)
@@ -446,18 +454,18 @@ class Trainer:
             opt.step()
             bar.update(1)
             self.stage_step_, self.step_ = step, step0 + step
-            out_of_time = (cfg.table_time_limit is not None
-                           and time.perf_counter() - t0 > cfg.table_time_limit)
+            out_of_time = _spent(t0, cfg.table_time_limit, reserve)
             if cfg.evaluate and (step % cfg.eval_every == 0 or step == cfg.table_steps
                                  or out_of_time):
+                t_eval = time.perf_counter()
                 # a copy, rounded to float16 as the checkpoint keeps it; training goes on unrounded
                 model.set_table(copy.deepcopy(table))
                 metrics = self.evaluate(frozen)
                 metrics.update(step=step0 + step, table_step=step,
                                seconds=seconds0 + time.perf_counter() - t0)
                 self._record(metrics)
-                out_of_time = (cfg.table_time_limit is not None  # as in the encoder stage
-                               and time.perf_counter() - t0 > cfg.table_time_limit)
+                reserve = time.perf_counter() - t_eval
+                out_of_time = _spent(t0, cfg.table_time_limit, reserve)
             self.callback.on_step(self, loss.item())
             if out_of_time:
                 break
