@@ -80,9 +80,10 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
     assert [(r["distance"], r["k_max"]) for r in rows] == [
         ("exact", "1024"), ("neural", "16"), ("exact", "16")]
-    assert goals.main(args + ["episodes_per_task=1", "record=0", "waypoints=40",
+    assert goals.main(args + ["episodes_per_task=1", "record=1", "waypoints=40",
                               "distances=[neural]"]) == 0  # the network through waypoints
     rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
+    assert (tmp_path / "results" / f"{name}_neural_waypoints_goals.png").exists()
     assert [(r["distance"], r["waypoints"]) for r in rows] == [
         ("exact", "0"), ("neural", "0"), ("exact", "0"), ("neural", "40")]
     # the reports of both jobs, from their result files (another dataset seed's too)

@@ -122,7 +122,9 @@ def run_goals(cfg: GoalJobConfig):
         stem = name if cfg.seed == 0 else f"{name}-seed{cfg.seed}"
         for dist_name, rec in records.items():
             fig = trajectory_figure(cfg, {dist_name: rec})
-            fig.savefig(results / f"{stem}_{dist_name}_goals.png", dpi=80)
+            # a chained distance's picture beside the plain one's
+            way = "_waypoints" if _waypoints(made[dist_name].distance) else ""
+            fig.savefig(results / f"{stem}_{dist_name}{way}_goals.png", dpi=80)
             run.writer.add_figure(f"{dist_name}/trajectories", fig, 0)
     write_json(run.dir / "goals.json", out)
     append_rows(results / "goals.csv", [
