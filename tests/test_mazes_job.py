@@ -86,6 +86,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert (tmp_path / "results" / f"{name}_neural_waypoints_goals.png").exists()
     assert [(r["distance"], r["waypoints"]) for r in rows] == [
         ("exact", "0"), ("neural", "0"), ("exact", "0"), ("neural", "40")]
+    assert (rows[-1]["rule"], rows[-1]["horizon"]) == ("closest", "20")  # the exact's policy
     # the reports of both jobs, from their result files (another dataset seed's too)
     (tmp_path / "results" / f"{name}-seed2.json").write_text(
         (tmp_path / "results" / f"{name}.json").read_text())
@@ -96,7 +97,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     report = (tmp_path / "results" / "goals.md").read_text()
     assert f"| {name} | exact (closest, 16, 1024, 20, 19) |" in report and "| 82 |" in report
     assert f"| {name} | neural (successor, 16, 16, 50, 0) |" in report
-    assert f"| {name} | neural + 40 waypoints (successor, 16, 16, 50, 0) |" in report
+    assert f"| {name} | neural + 40 waypoints (closest, 16, 1024, 20, 19) |" in report
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):

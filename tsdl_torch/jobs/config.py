@@ -210,8 +210,12 @@ class GoalJobConfig(MazeJobConfig):
     neural_k_max: Optional[int] = _f(None, "override: its k_max (None: goal_k, off)", low=1)
     neural_near_goal: Optional[float] = _f(0.0, "override: its near_goal (0: off; None: "
                                            "GoalReacher's default)", low=0)
+    # a chained network acts with the exact distance's policy (rule, goal_k_max, horizon):
+    # its chains behave like the graph's paths. Large stitch, 10 episodes a task: 0.92 with it,
+    # 0.80 with the network's own (bench/goal_variants.py, docs/goals.md)
     waypoints: int = _f(0, "chain the neural (and L2) distance through this many waypoints "
-                        "drawn from the dataset (tsdl_torch.WaypointDistance; 0: off)", low=0)
+                        "drawn from the dataset (tsdl_torch.WaypointDistance; 0: off); the "
+                        "chained network then acts with the exact distance's policy", low=0)
     waypoint_k: int = _f(default_of(WaypointDistance, "k"), "L2-nearest waypoints a state "
                          "hops to", low=1)
     record: int = _f(2, "trajectories per task drawn over the maze", low=0)

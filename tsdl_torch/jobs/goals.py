@@ -47,7 +47,7 @@ def policies(cfg, tr, run_dir):
         if name != "exact" and cfg.waypoints:
             dist = WaypointDistance.from_transitions(dist, tr, cfg.waypoints, k=cfg.waypoint_k,
                                                      seed=cfg.seed)
-        if name == "neural":
+        if name == "neural" and not cfg.waypoints:
             kw = dict(rule=cfg.neural_rule, k_max=cfg.neural_k_max, horizon=cfg.neural_horizon,
                       near_goal=cfg.neural_near_goal)
         else:
