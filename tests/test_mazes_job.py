@@ -136,5 +136,11 @@ def test_a_killed_maze_job_keeps_the_records_of_its_finished_stages(tmp_path, mo
     with pytest.raises(KeyboardInterrupt):
         job.main(TINY + [f"run_root={tmp_path / 'runs'}", "stages=[data,graph,neural]"])
     run = tmp_path / "runs" / "pointmaze-medium-navigate-v0__mazes__0"
-    stages = json.loads((run / "metrics.json").read_text())["stages"]
-    assert set(stages) == {"data", "graph"} and stages["graph"]["seconds"] > 0
+    m = json.loads((run / "metrics.json").read_text())
+    assert set(m["stages"]) == {"data", "graph"} and m["stages"]["graph"]["seconds"] > 0
+    assert m["graph"]["nodes"] > 0 and m["graph"]["epsilon"] == 0.1
+    # a run that reuses the graph without those records describes it from the file
+    (run / "metrics.json").unlink()
+    assert job.main(TINY + [f"run_root={tmp_path / 'runs'}", "stages=[data,graph]"]) == 0
+    again = json.loads((run / "metrics.json").read_text())["graph"]
+    assert again == m["graph"]

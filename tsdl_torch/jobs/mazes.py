@@ -167,14 +167,21 @@ def graph_of(cfg, tr, folder, stage, name):
                 f"{saved.get('n_neighbors')}, but the config asks for epsilon={eps}, "
                 f"n_neighbors={k}: give the run another run_name, or delete the run folder "
                 f"{folder} to rebuild its graph and network")
+        # facts of the file, for a run whose records were lost with the process that built it
+        stage.run.metrics.setdefault(f"{name}graph", _graph_record(gd.graph))
         return gd
     with stage(f"{name}graph"):
         g = TSDLGraph.build(tr, eps, n_neighbors=k)
         gd = GraphDistance(g, k_landmark=cfg.k_landmark)
+        # before the stage ends, so that its record on disk holds it
+        stage.run.metrics[f"{name}graph"] = _graph_record(g)
     gd.save(path)
-    stage.run.metrics[f"{name}graph"] = dict(nodes=g.n_nodes, edges=g.n_edges, epsilon=eps,
-                                            n_neighbors=k, edges_per_node=g.n_edges / g.n_nodes)
     return gd
+
+
+def _graph_record(g):
+    return dict(nodes=g.n_nodes, edges=g.n_edges, epsilon=g.params["epsilon"],
+                n_neighbors=g.params.get("n_neighbors"), edges_per_node=g.n_edges / g.n_nodes)
 
 
 def network_of(cfg, gd, tr, folder, stage, name, time_limit, writer):
