@@ -608,20 +608,31 @@ class FakeClock:
         return self.now
 
 
-@pytest.mark.parametrize("stage", ["encoder", "table"])
-def test_an_evaluation_that_spends_the_time_budget_ends_the_fit(stage, monkeypatch):
-    from tsdl_torch.quasimetric import Trainer, TrainConfig, trainer as trainer_module
+@pytest.fixture
+def clocked(monkeypatch):
+    """``(clock, chain batch, its graph distance, a small model)``, the trainer on the clock."""
+    from tsdl_torch.quasimetric import trainer as trainer_module
     clock = FakeClock()
     monkeypatch.setattr(trainer_module, "time", clock)
     torch.manual_seed(0)
     batch = one_way_chain()
     gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
-    m = QuasimetricDistance(1, latent_dim=16, hidden=32, n_layers=1)
+    return clock, batch, gd, QuasimetricDistance(1, latent_dim=16, hidden=32, n_layers=1)
+
+
+#: the small pair counts of the clocked fits
+_SMALL = dict(warmup=1, local_pairs=16, global_sources=4, global_dests=16, source_pool=8,
+              holdout=0.0, eval_sources=3, eval_dests=8)
+
+
+@pytest.mark.parametrize("stage", ["encoder", "table"])
+def test_an_evaluation_that_spends_the_time_budget_ends_the_fit(stage, clocked, monkeypatch):
+    from tsdl_torch.quasimetric import Trainer, TrainConfig
+    clock, batch, gd, m = clocked
     limit = dict(time_limit=5.0) if stage == "encoder" else dict(table_time_limit=5.0)
-    cfg = TrainConfig(steps=10 if stage == "table" else 1000, warmup=1, eval_every=3,
-                      local_pairs=16, global_sources=4, global_dests=16, source_pool=8,
-                      holdout=0.0, eval_sources=3, eval_dests=8, table=stage == "table",
-                      table_steps=1000, table_dim=8, table_dests=8, **limit)
+    cfg = TrainConfig(steps=10 if stage == "table" else 1000, eval_every=3,
+                      table=stage == "table", table_steps=1000, table_dim=8, table_dests=8,
+                      **limit, **_SMALL)
     trainer = Trainer(m, gd, batch, cfg)
     evaluate = trainer.evaluate
 
@@ -637,14 +648,9 @@ def test_an_evaluation_that_spends_the_time_budget_ends_the_fit(stage, monkeypat
     assert steps == [3, 6]  # not a second evaluation of the same model at step 7
 
 
-def test_the_time_limit_counts_the_fits_preparation(monkeypatch):
+def test_the_time_limit_counts_the_fits_preparation(clocked, monkeypatch):
     from tsdl_torch.quasimetric import Trainer, TrainConfig, trainer as trainer_module
-    clock = FakeClock()
-    monkeypatch.setattr(trainer_module, "time", clock)
-    torch.manual_seed(0)
-    batch = one_way_chain()
-    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
-    m = QuasimetricDistance(1, latent_dim=16, hidden=32, n_layers=1)
+    clock, batch, gd, m = clocked
     pair_data = trainer_module.PairData
 
     def slow_pair_data(*args, **kwargs):  # as the targets' searches are at a million states
@@ -652,24 +658,15 @@ def test_the_time_limit_counts_the_fits_preparation(monkeypatch):
         return pair_data(*args, **kwargs)
 
     monkeypatch.setattr(trainer_module, "PairData", slow_pair_data)
-    cfg = TrainConfig(steps=1000, warmup=1, time_limit=1.0, eval_every=1000, local_pairs=16,
-                      global_sources=4, global_dests=16, source_pool=8, holdout=0.0,
-                      eval_sources=3, eval_dests=8)
+    cfg = TrainConfig(steps=1000, time_limit=1.0, eval_every=1000, **_SMALL)
     trainer = Trainer(m, gd, batch, cfg).fit()
     assert trainer.step_ == 1 and trainer.history_[-1]["seconds"] == 2.0
 
 
-def test_the_fit_stops_in_time_for_its_final_evaluation(monkeypatch):
-    from tsdl_torch.quasimetric import Trainer, TrainConfig, trainer as trainer_module
-    clock = FakeClock()
-    monkeypatch.setattr(trainer_module, "time", clock)
-    torch.manual_seed(0)
-    batch = one_way_chain()
-    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
-    m = QuasimetricDistance(1, latent_dim=16, hidden=32, n_layers=1)
-    cfg = TrainConfig(steps=1000, warmup=1, time_limit=10.0, eval_every=2, local_pairs=16,
-                      global_sources=4, global_dests=16, source_pool=8, holdout=0.0,
-                      eval_sources=3, eval_dests=8)
+def test_the_fit_stops_in_time_for_its_final_evaluation(clocked, monkeypatch):
+    from tsdl_torch.quasimetric import Trainer, TrainConfig
+    clock, batch, gd, m = clocked
+    cfg = TrainConfig(steps=1000, time_limit=10.0, eval_every=2, **_SMALL)
     trainer = Trainer(m, gd, batch, cfg)
     step, evaluate = trainer.train_step, trainer.evaluate
 
