@@ -153,8 +153,8 @@ def _fill_old(row):
 
 def append_rows(path, rows):
     """Add ``rows`` to the CSV at ``path``, replacing earlier rows of the same (dataset, seed,
-    distance, rule, k, k_max, horizon, near_goal, goal seed): the same policy on the same
-    episodes."""
+    distance, rule, k, k_max, horizon, near_goal, waypoints, goal seed): the same policy on the
+    same episodes."""
     key = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal",
            "waypoints", "goal_seed")
     old = []
