@@ -226,7 +226,8 @@ def _chains(hop_out, nb, V, zX, zY, reach):
 
 
 class _BruteIndex(NeighborIndex):
-    """k nearest targets by the whole matrix, in blocks of query rows."""
+    """k nearest targets by the whole matrix, in blocks of query rows (a block's matrix near
+    16M entries)."""
 
     def __init__(self, distance, targets):
         self.distance, self.targets, self.n_targets = distance, targets, len(targets)
@@ -235,10 +236,12 @@ class _BruteIndex(NeighborIndex):
         _check_k(k)
         X = self.distance._states(X, "X")
         k_eff = min(k, self.n_targets)
-        D = self.distance.pairwise(X, self.targets)
-        i = np.argsort(D, axis=1, kind="stable")[:, :k_eff]
-        d = np.take_along_axis(D, i, 1)
-        i = np.where(np.isfinite(d), i, -1)
-        pad = k - k_eff
-        return (np.pad(d, ((0, 0), (0, pad)), constant_values=np.inf),
-                np.pad(i, ((0, 0), (0, pad)), constant_values=-1))
+        d = np.full((len(X), k), np.inf)
+        i = np.full((len(X), k), -1, np.int64)
+        rows = max(1, (1 << 24) // max(1, self.n_targets))
+        for a in range(0, len(X), rows):
+            D = self.distance.pairwise(X[a:a + rows], self.targets)
+            o = np.argsort(D, axis=1, kind="stable")[:, :k_eff]
+            d[a:a + rows, :k_eff] = np.take_along_axis(D, o, 1)
+            i[a:a + rows, :k_eff] = np.where(np.isfinite(d[a:a + rows, :k_eff]), o, -1)
+        return d, i
