@@ -358,36 +358,6 @@ def test_reverse_pairs_are_distances_from_training_sources_to_the_pool():
         assert np.isinf(d).any() and np.isfinite(d).any()  # a one-way chain: both kinds
 
 
-def test_candidate_scales_reach_further_than_the_nearest_states():
-    from tsdl_torch.quasimetric.targets import PairData
-    batch = one_way_chain(400)
-    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
-
-    def candidates(scales):
-        rng = np.random.default_rng(0)
-        data = PairData(gd, batch, rng, holdout=0.0, k_local=4, eval_sources=6, eval_dests=8,
-                        eval_k=2, n_candidates=8, candidate_scales=scales)
-        data.refresh_pool(rng, 16)
-        src = gd.graph.states_[data.pool_src][:, 0]
-        gap = np.abs(gd.graph.states_[data.train_nodes][data.pool_cand][..., 0] - src[:, None])
-        return data, gap
-
-    one, gap1 = candidates(1)
-    three, gap3 = candidates(3)
-    assert one.pool_cand.shape == (16, 8) and three.pool_cand.shape == (16, 24)
-    # scale 0 is the one-scale fit's: the 8 nearest training states
-    X = gd.graph.states_[three.train_nodes][:, 0]
-    src = gd.graph.states_[three.pool_src][:, 0]
-    nearest = np.sort(np.abs(X[None] - src[:, None]), axis=1)[:, :8]
-    np.testing.assert_allclose(np.sort(gap3[:, :8], axis=1), nearest)
-    np.testing.assert_allclose(np.sort(gap1, axis=1), np.sort(
-        np.abs(X[None] - gd.graph.states_[one.pool_src][:, :1]), axis=1)[:, :8])
-    # a scale draws among 1/8^i of the states: its 8 nearest span about 8^i times as far
-    assert np.median(gap3[:, 16:]) > 10 * np.median(gap3[:, :8])
-    s, t, d = three.candidate_batch(np.random.default_rng(1), 16, 8)
-    np.testing.assert_allclose(d, gd.pairwise(gd.graph.states_[s], gd.graph.states_[t]).diagonal())
-
-
 def test_precision_sets_the_encoders_arithmetic_in_training_steps(monkeypatch):
     fit_module = importlib.import_module("tsdl_torch.quasimetric.trainer")
     batch = one_way_chain()

@@ -5,9 +5,7 @@
 * Global pairs: full Dijkstra rows from a pool of random training sources, refreshed during
   training, paired with uniformly drawn training destinations.
 * Candidate pairs: the same rows paired with each source's nearest states in scaled state space:
-  near in L2, sometimes far in transitions, the pairs a k-nearest ranking must tell apart. With
-  several scales, also the nearest of thinner random shares of the states, which reach further:
-  across a wall, where a policy's next states must be told from the goal's side.
+  near in L2, sometimes far in transitions, the pairs a k-nearest ranking must tell apart.
 * Unreachable pairs (distance ``inf``) are kept and counted; each loss says how it treats them.
 
 Two held-out splits measure generalisation: unseen pairs of training states (sources never used
@@ -46,14 +44,11 @@ class PairData:
     """Node splits, the local table, the global source pool and the fixed evaluation sets."""
 
     def __init__(self, gd, transitions, rng, *, holdout, k_local, eval_sources, eval_dests,
-                 eval_k, n_candidates=128, candidate_scales=1, evaluate=True, reverse=False):
+                 eval_k, n_candidates=128, evaluate=True, reverse=False):
         g = gd.graph
         self.reverse = reverse
         self._transposed = g.adjacency_.T.tocsr() if reverse else None
-        self._trees, self.n_candidates = None, n_candidates
-        self.candidate_scales = candidate_scales
-        # drawn only where used, so that a one-scale fit's random stream stays as it was
-        self._scale_seed = int(rng.integers(2**63)) if candidate_scales > 1 else 0
+        self._tree, self.n_candidates = None, n_candidates
         self.gd, self.n = gd, g.n_nodes
         held = np.zeros(self.n, bool)
         self.sample_nodes = None
@@ -131,27 +126,15 @@ class PairData:
 
     def candidates_for(self, sources):
         """Columns (into ``train_nodes``) of each source's nearest states in scaled state space:
-        near in L2 and possibly far in transitions. Scale i (from 0) draws the ``n_candidates``
-        nearest of a fixed random 1/8^i of the training states: in a 2-D state space each
-        scale reaches about 2.8 times as far as the one before."""
-        if self._trees is None:
+        near in L2 and possibly far in transitions."""
+        if self._tree is None:
             from scipy.spatial import cKDTree
             z = self.gd.graph.states_[self.train_nodes]
             self._std = np.where(z.std(0) > 0, z.std(0), 1.0)
-            z = z / self._std
-            rng = np.random.default_rng(self._scale_seed)
-            self._trees = []
-            for i in range(self.candidate_scales):
-                m = max(min(self.n_candidates, len(z)), len(z) // 8 ** i)
-                cols = np.arange(len(z)) if i == 0 else np.sort(rng.choice(len(z), m, replace=False))
-                self._trees.append((cKDTree(z[cols]), cols))
-        q = self.gd.graph.states_[sources] / self._std
-        out = []
-        for tree, cols in self._trees:
-            c = min(self.n_candidates, len(cols))
-            _, j = tree.query(q, k=c)
-            out.append(cols[np.asarray(j).reshape(len(sources), c)])
-        return np.concatenate(out, axis=1)
+            self._tree = cKDTree(z / self._std)
+        c = min(self.n_candidates, len(self.train_nodes))
+        _, cols = self._tree.query(self.gd.graph.states_[sources] / self._std, k=c)
+        return cols.reshape(len(sources), c)
 
     def candidate_batch(self, rng, n_src, n_per):
         r = rng.integers(len(self.pool_src), size=n_src)

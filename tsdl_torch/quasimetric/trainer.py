@@ -53,10 +53,6 @@ class TrainConfig:
                               low=0)
     n_candidates: int = _f(128, "L2-nearest states per source that candidate pairs draw from",
                            low=1)
-    candidate_scales: int = _f(1, "L2 scales of the candidate pairs: scale i (from 0) draws "
-                               "among the n_candidates nearest of a random 1/8^i of the "
-                               "training states, reaching further (in 2-D about 2.8x a scale): "
-                               "pairs across a wall, which a goal-reaching policy must rank", low=1)
     local_weight: float = _f(1.0, "weight of the local and candidate losses against the global "
                              "one", low=0)
     global_sources: int = _f(16, "sources per step for global pairs", low=1)
@@ -227,8 +223,7 @@ class Trainer:
                              holdout=cfg.holdout if cfg.evaluate else 0.0, k_local=cfg.k_local,
                              evaluate=cfg.evaluate, eval_sources=cfg.eval_sources,
                              eval_dests=cfg.eval_dests, eval_k=cfg.eval_k,
-                             n_candidates=cfg.n_candidates,
-                             candidate_scales=cfg.candidate_scales, reverse=cfg.reverse_pairs)
+                             n_candidates=cfg.n_candidates, reverse=cfg.reverse_pairs)
         self.states = torch.as_tensor(graph_distance.graph.states_, dtype=torch.float32,
                                       device=model.device)
         self.optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr,
