@@ -191,6 +191,25 @@ def test_save_load_round_trip_gives_identical_outputs(tmp_path):
     assert ckpt["format_version"] == 1 and ckpt["kind"] == "QuasimetricDistance"
 
 
+def test_fourier_features_are_saved_and_feed_the_encoder(tmp_path):
+    torch.manual_seed(0)
+    m = QuasimetricDistance(2, latent_dim=16, hidden=16, fourier=8, fourier_scale=3.0)
+    assert m.encoder[0].in_features == 2 + 2 * 8 and m.frequencies.shape == (8, 2)
+    m.save(tmp_path / "m.pt")
+    torch.manual_seed(1)  # the frequencies come from the file, not from a new draw
+    n = T.load(tmp_path / "m.pt")
+    X = np.random.default_rng(1).normal(size=(20, 2))
+    np.testing.assert_array_equal(m.pairwise(X, X), n.pairwise(X, X))
+    with torch.no_grad():  # the encoder reads them: other frequencies, other distances
+        n.frequencies.mul_(2)
+    assert not np.allclose(m.pairwise(X, X), n.pairwise(X, X))
+    # without features there is no buffer, so checkpoints written before them still load
+    assert "frequencies" not in QuasimetricDistance(2, latent_dim=16, hidden=16).state_dict()
+    for bad in (dict(fourier=-1), dict(fourier=2.5), dict(fourier=4, fourier_scale=0.0)):
+        with pytest.raises(ValueError, match="fourier"):
+            QuasimetricDistance(2, **bad)
+
+
 def test_bad_checkpoints_and_dimensions(tmp_path):
     with pytest.raises(ValueError, match="does not exist"):
         T.load(tmp_path / "missing.pt")

@@ -100,6 +100,10 @@ class QuasimetricJobConfig(TrainConfig):
                         choices=("maxmean", "sum"))
     pool: int = _f(_model_default("pool"), "candidate pool per query for k-nearest search",
                    low=1)
+    fourier: int = _f(_model_default("fourier"), "random Fourier features of the state fed to "
+                      "the encoder beside it (0: none)", low=0)
+    fourier_scale: float = _f(_model_default("fourier_scale"), "std of their frequencies, in "
+                              "cycles per std of the states", low=0, low_open=True)
     dknn_test_episodes: int = _f(0, "after training, test DkNN with the learned distance for this "
                                  "many episodes (0: skip)", low=0)
     k: int = _f(default_of(DkNN, "k"), "DkNN neighbours (for the DkNN test)", low=1)
@@ -118,7 +122,8 @@ class QuasimetricJobConfig(TrainConfig):
         """The keyword arguments of the job's QuasimetricDistance."""
         return dict(head=self.head, latent_dim=self.latent_dim, hidden=self.hidden,
                     n_layers=self.n_layers, component_size=self.component_size,
-                    reduction=self.reduction, pool=self.pool)
+                    reduction=self.reduction, pool=self.pool, fourier=self.fourier,
+                    fourier_scale=self.fourier_scale)
 
 
 @dataclass

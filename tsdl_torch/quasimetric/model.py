@@ -2,6 +2,7 @@
 with the routing of pairs between the encoder and an optional state table."""
 from __future__ import annotations
 
+import math
 import numbers
 
 import numpy as np
@@ -60,13 +61,22 @@ class QuasimetricDistance(nn.Module, Distance, LatentSpace):
         Candidate pool size per query for k-nearest queries (docs/design.md, "Pool 512").
     exhaustive_targets : int
         Target sets of at most this many states are searched exhaustively by default.
+    fourier : int >= 0
+        Random Fourier features of the standardised state fed to the encoder beside it:
+        ``sin`` and ``cos`` of ``2 pi B x`` for ``fourier`` fixed random frequency rows ``B``
+        (drawn once from torch's generator and saved). An MLP on a few raw coordinates is
+        smooth, so it cuts across a thin wall between states near in space; the features let
+        it change fast there (Tancik et al., 2020). Default 0 (none).
+    fourier_scale : float > 0
+        The std of the frequencies, in cycles per standard deviation of the states.
 
     Shape:
         ``forward(x, y)``: states ``(..., state_dim)`` broadcastable -> ``(...)``.
     """
 
     def __init__(self, state_dim, head="iqe", latent_dim=256, hidden=256, n_layers=3,
-                 component_size=8, reduction="maxmean", pool=512, exhaustive_targets=1024):
+                 component_size=8, reduction="maxmean", pool=512, exhaustive_targets=1024,
+                 fourier=0, fourier_scale=1.0):
         super().__init__()
         self.config = dict(
             state_dim=check_scalar(state_dim, "state_dim", numbers.Integral, low=1),
@@ -78,9 +88,16 @@ class QuasimetricDistance(nn.Module, Distance, LatentSpace):
             reduction=check_choice(reduction, "reduction", ("maxmean", "sum")),
             pool=check_scalar(pool, "pool", numbers.Integral, low=1),
             exhaustive_targets=check_scalar(exhaustive_targets, "exhaustive_targets",
-                                            numbers.Integral, low=0))
+                                            numbers.Integral, low=0),
+            fourier=check_scalar(fourier, "fourier", numbers.Integral, low=0),
+            fourier_scale=check_scalar(fourier_scale, "fourier_scale", numbers.Real, low=0,
+                                       low_inclusive=False))
         self.dim = state_dim
-        layers, width = [], state_dim
+        if fourier:  # a buffer only when used: checkpoints without the features load as before
+            self.register_buffer("frequencies", fourier_scale * torch.randn(fourier, state_dim))
+        else:
+            self.frequencies = None
+        layers, width = [], state_dim + 2 * fourier
         for _ in range(n_layers):
             layers += [nn.Linear(width, hidden), nn.SiLU()]
             width = hidden
@@ -131,7 +148,13 @@ class QuasimetricDistance(nn.Module, Distance, LatentSpace):
         if x.shape[-1] != self.dim:
             raise ValueError(f"states must have {self.dim} features (the state dimension); got "
                              f"shape {tuple(x.shape)}")
-        return self.encoder((x - self.state_mean) / self.state_std)
+        x = (x - self.state_mean) / self.state_std
+        if self.frequencies is not None:
+            # in float32 under a bf16 autocast too: phases of tens of radians need the mantissa
+            with torch.autocast(x.device.type, enabled=False):
+                phase = 2 * math.pi * x.float() @ self.frequencies.T
+                x = torch.cat([x.float(), torch.sin(phase), torch.cos(phase)], dim=-1)
+        return self.encoder(x)
 
     def forward(self, x, y):
         d = self.latent_distance(self.encode(x), self.encode(y))
