@@ -183,92 +183,81 @@ def merge_landmarks(rows, offsets, table_d, table_i, k):
     return out_d, out_i
 
 
-@njit(inline="always")
-def _sift_up(heap, pos, key, i):
-    u = heap[i]
-    while i > 0:
-        p = (i - 1) >> 1
-        if key[heap[p]] <= key[u]:
-            break
-        heap[i] = heap[p]
-        pos[heap[i]] = i
-        i = p
-    heap[i] = u
-    pos[u] = i
-
-
-@njit(inline="always")
-def _lower(heap, pos, dist, touched, pushed, popped, v, d):
-    """Lower node v to distance d if that is shorter: into the heap when first reached (and
-    listed in ``touched``), else sifted up. Every node enters the heap once, so the heap holds
-    ``pushed - popped`` nodes and ``touched[:pushed]`` lists them all; returns ``pushed``.
-    For the start nodes: the search's inner loop writes the same lines inline, since numba
-    ran it through this call at 1.47 s a search against 0.82 s inline (medium navigate)."""
-    if d < dist[v]:
-        dist[v] = d
-        if pos[v] == -1:
-            touched[pushed] = v
-            heap[pushed - popped] = v
-            _sift_up(heap, pos, dist, pushed - popped)
-            return pushed + 1
-        _sift_up(heap, pos, dist, pos[v])
-    return pushed
-
-
-@njit(inline="always")
-def _pop_root(heap, pos, dist, size):
-    """Take the root of the heap of ``size`` nodes (the nearest), mark it settled and move the
-    last leaf down into its place; returns the root."""
-    u = heap[0]
-    pos[u] = -2  # settled
-    size -= 1
-    if size > 0:
-        last = heap[size]
-        i = 0
-        while True:
-            c = 2 * i + 1
-            if c >= size:
-                break
-            if c + 1 < size and dist[heap[c + 1]] < dist[heap[c]]:
-                c += 1
-            if dist[heap[c]] >= dist[last]:
-                break
-            heap[i] = heap[c]
-            pos[heap[i]] = i
-            i = c
-        heap[i] = last
-        pos[last] = i
-    return u
-
-
+# The full searches (multi_source_rows) keep an indexed 4-ary heap with the keys in it (hk,
+# the nodes in hn, their slots in pos): each node is in the heap once and a shorter path moves
+# it up, and a comparison reads the heap, not dist[heap[i]] somewhere in memory. Medium
+# navigate (1M nodes, 10.8M edges), one search to every node, nothing else running: 0.29 s
+# against 0.37 s for a binary heap of node ids written the same way (research/search/heaps.py)
+# and 0.45 s for the kernel before.
 @njit(cache=True)
-def _rows_search(indptr, indices, weights, starts, start_d, is_col, n_cols, dist, heap, pos,
+def _rows_search(indptr, indices, weights, starts, start_d, is_col, n_cols, dist, hk, hn, pos,
                  touched):
     """Dijkstra from ``starts`` (at ``start_d``) until the ``n_cols`` nodes marked in
-    ``is_col`` are settled, with an indexed heap: each node is in it once and a shorter path
-    moves it up (no duplicates to pop, so no more pops than nodes). Leaves the distances in
-    ``dist`` and returns the number of nodes touched, listed in ``touched``; the caller reads
-    its columns and then resets the touched nodes (``dist`` inf, ``pos`` -1)."""
+    ``is_col`` are settled. Leaves the distances in ``dist`` and returns the number of nodes
+    touched, listed in ``touched``; the caller reads its columns and then resets the touched
+    nodes (``dist`` inf, ``pos`` -1). The heap code is written out in the loop: through
+    inlined helpers numba ran the same search about 1.4 times slower."""
     pushed = popped = settled = 0
-    for j in range(starts.shape[0]):
-        pushed = _lower(heap, pos, dist, touched, pushed, popped, starts[j], start_d[j])
-    while pushed > popped and settled < n_cols:
-        u = _pop_root(heap, pos, dist, pushed - popped)
+    # the first round relaxes the start nodes (from no node, u = -1), the later ones the edges
+    # of the node just settled
+    u, du, lo, hi = -1, 0.0, 0, starts.shape[0]
+    while True:
+        for e in range(lo, hi):
+            if u < 0:
+                v, nd = starts[e], start_d[e]
+            else:
+                v, nd = indices[e], du + weights[e]
+            if nd < dist[v]:
+                dist[v] = nd
+                i = pos[v]
+                if i == -1:
+                    touched[pushed] = v
+                    i = pushed - popped
+                    pushed += 1
+                while i > 0:  # sift up
+                    p = (i - 1) >> 2
+                    if hk[p] <= nd:
+                        break
+                    hk[i] = hk[p]
+                    hn[i] = hn[p]
+                    pos[hn[i]] = i
+                    i = p
+                hk[i] = nd
+                hn[i] = v
+                pos[v] = i
+        if pushed == popped or settled == n_cols:
+            break
+        # pop the root (the nearest), mark it settled, move the last leaf down into its place
+        u = hn[0]
+        du = hk[0]
+        pos[u] = -2
         popped += 1
         settled += is_col[u]
-        du = dist[u]
-        for e in range(indptr[u], indptr[u + 1]):
-            v = indices[e]
-            nd = du + weights[e]
-            if nd < dist[v]:  # _lower, inline
-                dist[v] = nd
-                if pos[v] == -1:
-                    touched[pushed] = v
-                    heap[pushed - popped] = v
-                    _sift_up(heap, pos, dist, pushed - popped)
-                    pushed += 1
-                else:
-                    _sift_up(heap, pos, dist, pos[v])
+        lo, hi = indptr[u], indptr[u + 1]
+        size = pushed - popped
+        if size > 0:
+            lk = hk[size]
+            ln = hn[size]
+            i = 0
+            while True:
+                c = 4 * i + 1
+                if c >= size:
+                    break
+                best = c
+                bk = hk[c]
+                for cc in range(c + 1, min(c + 4, size)):
+                    if hk[cc] < bk:
+                        bk = hk[cc]
+                        best = cc
+                if bk >= lk:
+                    break
+                hk[i] = bk
+                hn[i] = hn[best]
+                pos[hn[i]] = i
+                i = best
+            hk[i] = lk
+            hn[i] = ln
+            pos[ln] = i
     return pushed
 
 
@@ -287,24 +276,29 @@ def multi_source_rows(indptr, indices, weights, start_ptr, start_nodes, start_of
     n = indptr.shape[0] - 1
     m = start_ptr.shape[0] - 1
     n_cols = cols.shape[0]
-    is_col = np.zeros(n, np.int64)
+    is_col = np.zeros(n, np.uint8)  # a byte a node: read at every pop, it stays in cache
     for c in range(n_cols):
         is_col[cols[c]] = 1
     out = np.empty((m, n_cols), np.float64)
     n_chunks = max(1, min(m, n_chunks))
     for c in prange(n_chunks):
         dist = np.full(n, np.inf)
-        heap = np.empty(n, np.int64)
-        pos = np.full(n, -1, np.int64)
-        touched = np.empty(n, np.int64)
+        hk = np.empty(n, np.float64)
+        hn = np.empty(n, np.int32)  # int32 node arrays: more of the scratch stays in cache
+        pos = np.full(n, -1, np.int32)
+        touched = np.empty(n, np.int32)
         for q in range(c * m // n_chunks, (c + 1) * m // n_chunks):
             lo, hi = start_ptr[q], start_ptr[q + 1]
             n_touched = _rows_search(indptr, indices, weights, start_nodes[lo:hi],
-                                     start_off[lo:hi], is_col, n_cols, dist, heap, pos,
+                                     start_off[lo:hi], is_col, n_cols, dist, hk, hn, pos,
                                      touched)
             for j in range(n_cols):
                 out[q, j] = dist[cols[j]]
-            for j in range(n_touched):
-                dist[touched[j]] = np.inf
-                pos[touched[j]] = -1
+            if n_touched > n // 8:  # most of the graph: a sequential fill beats scattered writes
+                dist[:] = np.inf
+                pos[:] = -1
+            else:
+                for j in range(n_touched):
+                    dist[touched[j]] = np.inf
+                    pos[touched[j]] = -1
     return out
