@@ -344,13 +344,15 @@ class GraphDistance(_Saveable, Distance):
         start_off = np.concatenate([np.zeros(n_obs), off.reshape(-1)])
         return (ptr, start, start_off, counts), row_end, novel
 
-    def _rows(self, csr, src, dst):
+    def _rows(self, csr, src, dst, columns=None):
         """``(source ends, destination ends)``: from each source end (a start set) to each
         destination end (its node, or the min over its landmarks of distance plus offset);
-        ``csr`` the graph, or the reversed graph with the two sides swapped."""
+        ``csr`` the graph, or the reversed graph with the two sides swapped. ``columns``: the
+        destination ends' distinct nodes and inverse (``np.unique``), when the caller keeps
+        them."""
         s_ptr, s_nodes, s_off, _ = src
         d_ptr, d_nodes, d_off, d_counts = dst
-        cols, inv = np.unique(d_nodes, return_inverse=True)
+        cols, inv = columns or np.unique(d_nodes, return_inverse=True)
         R = multi_source_rows(*csr, s_ptr, s_nodes, s_off, cols, 4 * numba.get_num_threads())
         if not len(d_counts):
             return R[:, :0]
@@ -398,12 +400,15 @@ class _GraphSources(SourceSet):
     def __init__(self, distance, X):
         super().__init__(distance, X)
         self.ends, self.row_end, self.novel = distance._ends(X)
+        # once, not at every goal: at a million sources np.unique took 28 ms of a 0.33 s goal
+        self._columns = np.unique(self.ends[1], return_inverse=True)
 
     def to(self, Y):
         d = self.distance
         Y = d._states(Y, "Y")
         ends, row_end, novel = d._ends(Y)
-        D = d._rows(d._csr_reversed(), ends, self.ends).T[np.ix_(self.row_end, row_end)]
+        D = d._rows(d._csr_reversed(), ends, self.ends, self._columns).T[
+            np.ix_(self.row_end, row_end)]
         if self.novel.any() and novel.any():  # a novel state is 0 from itself
             xi, yi = np.flatnonzero(self.novel), np.flatnonzero(novel)
             r, c = np.nonzero(_row_keys(self.X[xi])[:, None] == _row_keys(Y[yi])[None, :])
