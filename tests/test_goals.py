@@ -69,28 +69,36 @@ def test_horizon_scores_a_later_state_of_the_episode():
     # by where it ends
     closest = GoalReacher(T.L2Distance(), tr, k=2, rule="closest", horizon=3, near_goal=0)
     far = GoalReacher(T.L2Distance(), tr, k=2, horizon=3, near_goal=0)
-    np.testing.assert_allclose(closest._scores(np.array([2.0]))[0][[0, 4]], [0.0, 0.5])
-    np.testing.assert_allclose(far._scores(np.array([2.0]))[0][[0, 4]], [1.0, 0.5])
+    for policy, want in ((closest, [0.0, 0.5]), (far, [1.0, 0.5])):
+        d = policy._distances(np.array([2.0]))
+        np.testing.assert_allclose(policy._score(d, np.array([0, 4])), want)
     assert closest.act([0.0], [2.0]) == 1 and far.act([0.0], [2.0]) == 0
     # within near_goal of the goal (the default: horizon - 1) the successor alone decides
     assert GoalReacher(T.L2Distance(), tr, k=2, rule="closest", horizon=3).act([0.0], [2.0]) == 0
 
 
 def test_closest_scores_are_the_least_over_each_rows_horizon():
-    # episodes of random lengths (ends sooner than the horizon too), against the running
-    # minimum over the next horizon rows, capped at each row's last one
-    from tsdl_torch.goals import _window_min
+    # chained episodes of random lengths (ends sooner than the horizon too), against the
+    # running minimum over the next horizon rows' successors, capped at each row's last one
     rng = np.random.default_rng(3)
-    ends = np.cumsum(rng.integers(1, 12, 60))
-    n, horizon = ends[-1], 5
-    run_end = ends[np.searchsorted(ends, np.arange(n), side="right")] - 1
-    last = np.minimum(np.arange(n) + horizon - 1, run_end)
-    values = rng.exponential(size=n)
-    values[rng.choice(n, 20)] = np.inf  # unreachable successors
-    ref = values.copy()
+    lengths = rng.integers(1, 12, 60)
+    n, horizon = lengths.sum(), 5
+    episodes = np.repeat(np.arange(60), lengths)
+    states = rng.normal(size=(n + 60, 1))  # each episode one state longer than its rows
+    first = np.r_[0, np.cumsum(lengths)[:-1]]
+    rows = np.arange(n) + episodes  # row i's state in `states`
+    tr = T.Transitions(states[rows], np.zeros(n, int), np.zeros(n), states[rows + 1],
+                       np.zeros(n, bool), np.isin(np.arange(n), first + lengths - 1),
+                       episodes=episodes)
+    policy = GoalReacher(T.L2Distance(), tr, k=2, rule="closest", horizon=horizon)
+    goal = np.array([0.3])
+    succ = np.abs(tr.next_observations[:, 0] - goal[0])
+    last = np.repeat(first + lengths - 1, lengths)
+    ref = succ.copy()
     for t in range(1, horizon):
-        np.minimum(ref, values[np.minimum(np.arange(n) + t, last)], out=ref)
-    np.testing.assert_array_equal(_window_min(values, last), ref)
+        np.minimum(ref, succ[np.minimum(np.arange(n) + t, last)], out=ref)
+    got = policy._score(policy._distances(goal), np.arange(n)[:, None])  # (rows, candidates)
+    np.testing.assert_allclose(got[:, 0], ref)
 
 
 def test_candidates_widen_where_the_nearest_stand_still():

@@ -13,7 +13,6 @@ import time
 from collections import OrderedDict
 
 import numpy as np
-from numba import njit
 from scipy.spatial import cKDTree
 
 from ._checks import check_choice, check_scalar, check_states
@@ -147,12 +146,13 @@ class GoalReacher:
         if len(G) != 1:
             raise ValueError(f"goal must be one state of shape ({self.dim},); got shape "
                              f"{np.shape(goal)}")
-        self._scores(G[0])
+        self._distances(G[0])
         return self
 
-    def _scores(self, g):
-        """Toward goal ``g`` (cached per goal), for every sample: its score by the rule, its
-        own distance to the goal and its successor's, ``(score, own, successor)``."""
+    def _distances(self, g):
+        """The distance from every distinct state (``states_``) to goal ``g``, cached per goal.
+        The scores are read from it for each step's candidates only: a goal then costs its
+        search alone, not passes over every sample (40 ms of a 0.33 s goal at 1M samples)."""
         key = g.tobytes()
         if key in self._goals:
             self._goals.move_to_end(key)
@@ -160,21 +160,25 @@ class GoalReacher:
         t0 = time.perf_counter()
         if self._sources is None:
             self._sources = self.distance.sources(self.states_)
-        d = self._sources.to(g[None])[:, 0]
-        own, succ = d[self._obs_row], d[self._next_row]
-        if self.rule == "closest":  # the least over each row's next horizon states
-            score = _window_min(succ, self._ahead)
-        else:
-            score = succ[self._ahead]
-        if self.rule == "progress":
-            with np.errstate(invalid="ignore"):  # inf - inf: neither reaches the goal
-                score = score - own
-            score = np.where(np.isnan(score), np.inf, score)
-        out = self._goals[key] = score, own, succ
+        d = self._goals[key] = self._sources.to(g[None])[:, 0]
         if len(self._goals) > self.cache:
             self._goals.popitem(last=False)
         self.goal_seconds_ += time.perf_counter() - t0
-        return out
+        return d
+
+    def _score(self, d, cand):
+        """The rule's score of candidate samples ``cand`` (any shape) from the distances ``d``
+        of :meth:`_distances`; lower is better."""
+        if self.rule == "closest":  # the least over each candidate's next horizon states
+            rows = np.minimum(cand[..., None] + np.arange(self.horizon),
+                              self._ahead[cand][..., None])
+            return d[self._next_row[rows]].min(axis=-1)
+        score = d[self._next_row[self._ahead[cand]]]
+        if self.rule == "progress":
+            with np.errstate(invalid="ignore"):  # inf - inf: neither reaches the goal
+                score = score - d[self._obs_row[cand]]
+            score = np.where(np.isnan(score), np.inf, score)
+        return score
 
     # -- acting -----------------------------------------------------------------------------
     def choose(self, obs, goal):
@@ -199,17 +203,17 @@ class GoalReacher:
 
     def _choose(self, z, rows, g, out):
         """Fill ``out[rows]`` for the rows of ``z`` (scaled states) heading to goal ``g``."""
-        score, own, succ = self._scores(g)
+        d = self._distances(g)
         k = self.k
         while len(rows):
             k = min(k, self.tree_.n)
             _, cand = self.tree_.query(z[rows], k=k)
             cand = cand.reshape(len(rows), k)
-            here = own[cand].min(axis=1)  # how far the goal is, by the nearest candidates
-            s = score[cand]
+            here = d[self._obs_row[cand]].min(axis=1)  # how far the goal is, by the nearest
+            s = self._score(d, cand)
             # near the goal: by the successor alone (a widened row is never near)
             near = (here <= self.near_goal) if k == self.k else np.zeros(len(rows), bool)
-            s[near] = succ[cand[near]]
+            s[near] = d[self._next_row[cand[near]]]
             top = s.min(axis=1)
             out[rows] = cand[np.arange(len(rows)), np.argmin(s, axis=1)]  # ties: the nearest
             if k >= min(self.k_max, self.tree_.n):
@@ -256,20 +260,6 @@ class GoalReacher:
         tr = Transitions._from_payload(data["transitions"])
         return cls(object_from_payload(data["distance"], device), tr,
                    scale=arrays(data["scale"]), **data["params"])
-
-
-@njit(cache=True)
-def _window_min(values, last):
-    """``out[j] = min(values[j:last[j] + 1])`` (``last[j] >= j``): one pass, where numpy's
-    running minimum took ``horizon`` passes over a million rows (0.23 s a goal at 20)."""
-    out = np.empty(values.shape[0])
-    for j in range(values.shape[0]):
-        m = values[j]
-        for i in range(j + 1, last[j] + 1):
-            if values[i] < m:
-                m = values[i]
-        out[j] = m
-    return out
 
 
 def _later(tr, horizon):
