@@ -4,3 +4,8 @@
 # tsdl_torch.mazes.EPSILON, the episodes and steps OGBench's recipe.
 env: pointmaze-giant-v0
 dataset_type: navigate
+# Random Fourier features of the position for the network's encoder (QuasimetricDistance's
+# fourier): the plain encoder is smooth and cuts through the walls between states near in
+# space, which traps its goal-reaching policy (docs/goals.md, research/quasimetric/wall_pairs.py).
+fourier: 64
+fourier_scale: 3.0
