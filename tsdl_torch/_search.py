@@ -187,8 +187,8 @@ def merge_landmarks(rows, offsets, table_d, table_i, k):
 # the nodes in hn, their slots in pos): each node is in the heap once and a shorter path moves
 # it up, and a comparison reads the heap, not dist[heap[i]] somewhere in memory. Medium
 # navigate (1M nodes, 10.8M edges), one search to every node, nothing else running: 0.29 s
-# against 0.37 s for a binary heap of node ids written the same way (research/search/heaps.py)
-# and 0.45 s for the kernel before.
+# against 0.37 s for a binary heap of node ids written the same way (research/search/heaps.py);
+# a goal's search with the kernel before took 0.45 s (with a per-goal np.unique of 28 ms).
 @njit(cache=True)
 def _rows_search(indptr, indices, weights, starts, start_d, is_col, n_cols, dist, hk, hn, pos,
                  touched):
