@@ -125,6 +125,20 @@ def test_maze_job_refuses_a_graph_built_with_another_epsilon(tmp_path, monkeypat
         job.main(args + ["n_neighbors=4"])
 
 
+def test_maze_job_refuses_a_network_fitted_with_other_model_options(tmp_path, monkeypatch):
+    monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
+    args = TINY + [f"run_root={tmp_path / 'runs'}"]
+    assert job.main(args + ["stages=[data,graph]"]) == 0
+    run = tmp_path / "runs" / "pointmaze-medium-navigate-v0__mazes__0"
+    T.QuasimetricDistance(2, latent_dim=16, hidden=16).save(run / "model.pt")
+    saved = (run / "model.pt").read_bytes()
+    assert job.main(args + ["stages=[data,graph,neural]"]) == 0  # the same options: reused
+    assert (run / "model.pt").read_bytes() == saved
+    with pytest.raises(ValueError, match=r"fitted with fourier=0, but the config asks for "
+                                         r"fourier=4"):
+        job.main(args + ["stages=[data,graph,neural]", "fourier=4"])
+
+
 def test_a_killed_maze_job_keeps_the_records_of_its_finished_stages(tmp_path, monkeypatch):
     from tsdl_torch.jobs import mazes as impl
     monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))

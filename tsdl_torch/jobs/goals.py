@@ -22,7 +22,7 @@ from ..distances import L2Distance
 from ..goals import GoalReacher, evaluate_goals
 from ..waypoints import WaypointDistance
 from .config import GoalJobConfig
-from .mazes import dataset_files
+from .mazes import dataset_files, saved_network
 from .runlog import Run
 
 _CSV = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal", "waypoints",
@@ -43,7 +43,7 @@ def policies(cfg, tr, run_dir):
             if not path.exists():
                 raise ValueError(f"the goal job needs {path}: run python -m train.mazes with "
                                  f"the same config first")
-            dist = load(path, device=cfg.device)
+            dist = load(path, device=cfg.device) if name == "exact" else saved_network(path, cfg)
         if name != "exact" and cfg.waypoints:
             dist = WaypointDistance.from_transitions(dist, tr, cfg.waypoints, k=cfg.waypoint_k,
                                                      seed=cfg.seed)

@@ -192,7 +192,7 @@ def network_of(cfg, gd, tr, folder, stage, name, time_limit, writer):
     import torch
     path = folder / "model.pt"
     if path.exists() and not (folder / "checkpoint.pt").exists():
-        return load(path, device=cfg.device)
+        return saved_network(path, cfg)
     with stage(f"{name}neural"):
         torch.manual_seed(cfg.seed)
         model = QuasimetricDistance(tr.state_dim, **cfg.model_options()).to(cfg.device)
@@ -204,6 +204,20 @@ def network_of(cfg, gd, tr, folder, stage, name, time_limit, writer):
     stage.run.metrics[f"{name}neural"] = dict(
         steps=trainer.step_, final=trainer.history_[-1] if trainer.history_ else {})
     return load(path, device=cfg.device)
+
+
+def saved_network(path, cfg):
+    """The network at ``path``, refused when it was made with other model options than the
+    config's (a config that turns on Fourier features must not answer with a plain network)."""
+    model = load(path, device=cfg.device)
+    want = cfg.model_options()
+    changed = sorted(k for k, v in want.items() if model.config.get(k) != v)
+    if changed:
+        raise ValueError(
+            f"{path} was fitted with {', '.join(f'{k}={model.config.get(k)!r}' for k in changed)}"
+            f", but the config asks for {', '.join(f'{k}={want[k]!r}' for k in changed)}: give "
+            f"the run another run_name, or delete {path} to fit the network again")
+    return model
 
 
 def neighbourhood(cfg):
