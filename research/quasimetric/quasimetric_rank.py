@@ -207,7 +207,7 @@ def resolution_profile(data, split="pairs", ranks=(1, 2, 4, 8), k=5, smooth=4):
     # of "is itself" moves it last and keeps the order of the others
     keep = np.argsort(nbr == np.arange(len(Z))[:, None], axis=1, kind="stable")[:, :R]
     nbr = np.take_along_axis(nbr, keep, 1)
-    moved_rows = {r: _rows(data.gd.graph.adjacency_, nbr[src, r - 1])
+    moved_rows = {r: _rows(data.gd, nbr[src, r - 1])
                   for r in sorted(set(ranks) | set(range(1, smooth + 1)))}
     truth = data.knn_truth[split]
 

@@ -14,15 +14,27 @@ the case the landmark extension approximates). Ground truth for both is the full
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
-from scipy.sparse.csgraph import dijkstra
 
-from .._search import bounded_knn
+from .._search import bounded_knn, multi_source_rows
 
 
-def _rows(adjacency, sources):
-    """Dijkstra rows from ``sources``; on the transposed adjacency, the distances *to* them."""
-    return dijkstra(adjacency, directed=True, indices=np.asarray(sources))
+def _rows(gd, sources, cols=None, reverse=False):
+    """Shortest-path distances from the nodes ``sources`` to the nodes ``cols`` (default: all),
+    float32; ``reverse``: on the reversed graph, the distances *to* the sources. The search
+    kernel, a chunk of rows at a time: on giant stitch's graph (1M nodes, 17M edges, one
+    thread) a row takes 0.28 s against 0.44 s with scipy's dijkstra."""
+    csr = gd._csr_reversed() if reverse else gd._csr
+    src = np.asarray(sources, np.int64).reshape(-1)
+    cols = np.arange(gd.graph.n_nodes) if cols is None else np.asarray(cols, np.int64)
+    out = np.empty((len(src), len(cols)), np.float32)
+    chunk = 8 * numba.get_num_threads()
+    for a in range(0, len(src), chunk):
+        s = src[a:a + chunk]
+        out[a:a + len(s)] = multi_source_rows(*csr, np.arange(len(s) + 1), s, np.zeros(len(s)),
+                                              cols, 4 * numba.get_num_threads())
+    return out
 
 
 def local_table(gd, sources, target_mask, k):
@@ -47,7 +59,6 @@ class PairData:
                  eval_k, n_candidates=128, evaluate=True, reverse=False):
         g = gd.graph
         self.reverse = reverse
-        self._transposed = g.adjacency_.T.tocsr() if reverse else None
         self._tree, self.n_candidates = None, n_candidates
         self.gd, self.n = gd, g.n_nodes
         held = np.zeros(self.n, bool)
@@ -115,7 +126,7 @@ class PairData:
     def cols_for(self, dests):
         """Distances from every training source to each of ``dests`` (Dijkstra on the reversed
         graph): ``(len(dests), len(train_src))``."""
-        return _rows(self._transposed, dests)[:, self.train_src].astype(np.float32)
+        return _rows(self.gd, dests, self.train_src, reverse=True)
 
     def reverse_batch(self, rng, n_src, n_dst):
         """A grid of ``n_src`` random training sources x ``n_dst`` pool destinations: every
@@ -144,7 +155,7 @@ class PairData:
         return np.repeat(self.pool_src[r], n_per), self.train_nodes[cols].ravel(), d.ravel()
 
     def rows_for(self, sources):
-        return _rows(self.gd.graph.adjacency_, sources)[:, self.train_nodes].astype(np.float32)
+        return _rows(self.gd, sources, self.train_nodes)
 
     def global_batch(self, rng, n_src, n_dst):
         r = rng.integers(len(self.pool_src), size=n_src)
@@ -162,16 +173,15 @@ class PairData:
 
     # -- evaluation sets ---------------------------------------------------------------------------
     def _eval_sets(self, rng, n_dst, k):
-        g = self.gd.graph
         self.splits = {}
-        val_rows = _rows(g.adjacency_, self.val_src)
+        val_rows = _rows(self.gd, self.val_src)
         self.splits["pairs"] = self._split(rng, self.val_src, val_rows, self.train_nodes, n_dst,
                                            ~self.held)
         held_nodes = np.flatnonzero(self.held)
         if len(held_nodes):
             hs = np.sort(rng.choice(held_nodes, min(len(self.val_src), len(held_nodes)),
                                     replace=False))
-            held_rows = _rows(g.adjacency_, hs)
+            held_rows = _rows(self.gd, hs)
             sp = self._split(rng, hs, held_rows, self.train_nodes, n_dst, ~self.held)
             # and from training states into held-out ones
             c = rng.choice(held_nodes, min(n_dst, len(held_nodes)), replace=False)
@@ -241,9 +251,6 @@ class TablePairs:
 
     def __init__(self, data, rng, pool, k_local):
         self.data, self.nodes = data, data.train_nodes
-        g = data.gd.graph
-        self._transposed = (data._transposed if data._transposed is not None
-                            else g.adjacency_.T.tocsr())
         self.pos = np.full(data.n, -1, np.int64)  # node -> table row
         self.pos[self.nodes] = np.arange(len(self.nodes))
         # the local pairs of every training state: the fit's table plus the validation sources'
@@ -261,17 +268,17 @@ class TablePairs:
             self._excluded[:, data.val_src] = True
         self.pool = min(pool, len(self.nodes))
         self.src = rng.choice(self.nodes, self.pool, replace=False)
-        self.rows = _rows(g.adjacency_, self.src)[:, self.nodes].astype(np.float32)
+        self.rows = _rows(data.gd, self.src, self.nodes)
         self.dst = rng.choice(self.nodes, self.pool, replace=False)
-        self.cols = _rows(self._transposed, self.dst)[:, self.nodes].astype(np.float32)
+        self.cols = _rows(data.gd, self.dst, self.nodes, reverse=True)
 
     def refresh(self, rng, count):
         """Replace ``count`` pool rows and ``count`` pool columns."""
         slots = rng.choice(self.pool, min(count, self.pool), replace=False)
         self.src[slots] = rng.choice(self.nodes, len(slots))
-        self.rows[slots] = _rows(self.data.gd.graph.adjacency_, self.src[slots])[:, self.nodes]
+        self.rows[slots] = _rows(self.data.gd, self.src[slots], self.nodes)
         self.dst[slots] = rng.choice(self.nodes, len(slots))
-        self.cols[slots] = _rows(self._transposed, self.dst[slots])[:, self.nodes]
+        self.cols[slots] = _rows(self.data.gd, self.dst[slots], self.nodes, reverse=True)
 
     def batch(self, rng, n_src, n_dst, n_local):
         """Table rows of sources and destinations, and their distances (float64)."""
