@@ -179,3 +179,88 @@ def test_evaluate_goals_runs_the_protocol_and_checks_its_arguments():
         evaluate_goals(pol, "CartPole-v1", episodes_per_task=1)
     with pytest.raises(ValueError, match="act"):
         evaluate_goals(object(), env, episodes_per_task=1)
+
+
+def wall_world(pushes_pass=False):
+    """A wall along x = 1 for |y| < 2 between (0.9, 0) and the goal (2.5, 0), and transitions
+    that move by their action (a move across the wall stays put). The data: a pusher at (0.9,
+    0) trying 8 directions (8 samples each; the three toward the wall stay put, none comes
+    nearer the goal), and one episode from (0.9, 0.25) around the wall's end to the goal.
+    ``pushes_pass``: the pusher's data went through the wall (as a network's does): its
+    samples promise progress that the world's moves do not make."""
+    def move(x, a):
+        y = x + a
+        return x.copy() if (x[0] < 1 <= y[0] and abs(x[1]) < 2 and abs(y[1]) < 2) else y
+    obs, act = [], []
+    for t in np.repeat(np.linspace(0, 2 * np.pi, 8, endpoint=False), 8):
+        obs.append([0.9, 0.0])
+        act.append(0.25 * np.array([np.cos(t), np.sin(t)]))
+    corners = [(0.9, 0.25), (0.9, 2.5), (2.4, 2.5), (2.4, 0.0), (2.5, 0.0)]
+    path = [np.array(corners[0])]
+    for a, b in zip(corners[:-1], corners[1:]):
+        n = max(1, int(round(np.abs(np.subtract(b, a)).max() / 0.25)))
+        path += [np.array(a) + (np.subtract(b, a)) * (i + 1) / n for i in range(n)]
+    nxt = [x + a if pushes_pass else move(x, a) for x, a in zip(obs, act)]
+    for p, q in zip(path[:-1], path[1:]):  # next is q itself, not p + (q - p), so rows chain
+        obs.append(p)
+        act.append(q - p)
+        nxt.append(q)
+    obs, act, nxt = np.array(obs), np.array(act), np.array(nxt)
+    n, n_push = len(obs), 64
+    trunc = np.r_[np.ones(n_push, bool), np.zeros(n - n_push - 1, bool), [True]]
+    episodes = np.r_[np.arange(n_push), np.full(n - n_push, n_push)]
+    return T.Transitions(obs, act, np.zeros(n), nxt, np.zeros(n, bool), trunc,
+                         episodes=episodes), move
+
+
+def test_an_escape_follows_the_data_out_of_a_trap():
+    tr, move = wall_world()
+    goal = np.array([2.5, 0.0])
+
+    def run(pol, steps=60):
+        """Whether the agent gets round the wall (to its far side, beside the goal)."""
+        x = np.array([0.9, 0.0])
+        for _ in range(steps):
+            x = move(x, pol.act(x, goal))
+            if x[0] > 1.5 and abs(x[1]) < 2:
+                return True, x
+        return False, x
+
+    # L2 cuts through the wall: at the pusher every candidate's successor is no nearer
+    kw = dict(k=16, min_progress=0.01)
+    around, x = run(GoalReacher(T.L2Distance(), tr, **kw))
+    assert not around and np.linalg.norm(x - [0.9, 0.0]) < 0.3
+    pol = GoalReacher(T.L2Distance(), tr, escape_radius=1.0, escape_horizons=(8, 32), **kw)
+    assert run(pol)[0]
+    # too short a look-ahead finds no way out: the escape needs the path past the wall's end
+    short = GoalReacher(T.L2Distance(), tr, escape_radius=1.0, escape_horizons=(4,), **kw)
+    assert not run(short)[0]
+    # the path is a row's state: a batch keeps one per row, and reset() forgets them
+    pol.reset()
+    X = np.array([[0.9, 0.0], [2.4, 0.5]])
+    pol.act(X, goal)
+    assert list(pol._paths) == [0]
+    pol.act(X[:1], goal)  # another batch: its rows are others, the paths go
+    assert list(pol._paths) == [0] and pol.reset()._paths == {}
+    assert "escape_radius=1" in repr(pol)
+    # where the candidates promise progress that the moves do not make, the agent stalls at
+    # the wall: no progress over `horizon` steps also starts an escape
+    tr, move = wall_world(pushes_pass=True)
+    assert not run(GoalReacher(T.L2Distance(), tr, **kw))[0]
+    assert run(GoalReacher(T.L2Distance(), tr, escape_radius=1.0, escape_horizons=(8, 32),
+                           **kw))[0]
+
+
+def test_escape_parameters_are_checked_and_saved(tmp_path):
+    tr, _ = wall_world()
+    pol = GoalReacher(T.L2Distance(), tr, horizon=3, escape_radius=0.5, escape_samples=7)
+    assert pol.escape_horizons == (6, 12, 24)  # default: 2, 4 and 8 horizons
+    pol.save(tmp_path / "p.pt")
+    back = T.load(tmp_path / "p.pt")
+    assert (back.escape_radius, back.escape_horizons, back.escape_samples) == (0.5, (6, 12, 24), 7)
+    for bad, match in [(dict(escape_radius=0), "escape_radius must be > 0"),
+                       (dict(escape_horizons=()), "escape_horizons must be a non-empty"),
+                       (dict(escape_horizons=(3, 0)), "escape_horizons must be >= 1"),
+                       (dict(escape_samples=0), "escape_samples must be >= 1")]:
+        with pytest.raises(ValueError, match=match):
+            GoalReacher(T.L2Distance(), tr, **bad)

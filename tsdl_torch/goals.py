@@ -77,6 +77,29 @@ class GoalReacher:
         maze, :func:`tsdl_torch.mazes.goal_check`); it is not saved with the policy.
     cache : int >= 1
         Goals whose precomputed distances are kept.
+    escape_radius : float > 0, optional
+        Leave a trap along a path the data took. Where no candidate promises progress (after
+        any widening) and the goal is not near, score the samples within this radius of the
+        state (in the candidate search's units; at most ``escape_samples`` of them) by the
+        state ``h`` transitions after each, for each ``h`` of ``escape_horizons``. If the best
+        promises progress (``min_progress * horizon`` below the nearest candidates' distance to
+        the goal), follow that sample's episode to that state: each step copies the action of the
+        candidate whose move, made from the agent's state, lands nearest to the episode's
+        state a few transitions ahead of the agent's place on it; then act toward the goal
+        again. A trap is a spot that every near candidate's future scores no better than: the
+        still samples of a data-collecting agent hovering at its own goal, or a network's
+        underestimate across a wall; or an agent whose distance to the goal fell by less than
+        ``min_progress * horizon`` over its last ``horizon`` steps (copied actions that a
+        corner stops). A row whose search finds no such path searches again after
+        ``horizon`` more steps without progress. This makes the policy stateful: each
+        row of a batch keeps its path until it ends, ``2 * h`` steps pass, its goal changes or
+        :meth:`reset` is called (``evaluate_goals`` calls it at each episode's start), or the
+        agent has not moved along it for 20 steps. Needs
+        each episode's rows in order, as ``horizon > 1`` does. Default None (off).
+    escape_horizons : sequence of int >= 1, optional
+        The look-aheads of an escape. Default ``(2 * horizon, 4 * horizon, 8 * horizon)``.
+    escape_samples : int >= 1
+        The most samples an escape scores (evenly spread over those within the radius).
 
     Attributes
     ----------
@@ -85,7 +108,8 @@ class GoalReacher:
     """
 
     def __init__(self, distance, transitions, k=16, rule="successor", horizon=1, scale=None,
-                 goal_check=None, cache=8, k_max=None, min_progress=0.25, near_goal=None):
+                 goal_check=None, cache=8, k_max=None, min_progress=0.25, near_goal=None,
+                 escape_radius=None, escape_horizons=None, escape_samples=1024):
         if not isinstance(distance, Distance):
             raise ValueError(f"distance must be a tsdl_torch Distance; got "
                              f"{type(distance).__name__}")
@@ -102,6 +126,18 @@ class GoalReacher:
         self.near_goal = float(self.horizon - 1 if near_goal is None else
                                check_scalar(near_goal, "near_goal", numbers.Real, low=0))
         self.cache = check_scalar(cache, "cache", numbers.Integral, low=1)
+        self.escape_radius = None if escape_radius is None else float(check_scalar(
+            escape_radius, "escape_radius", numbers.Real, low=0, low_inclusive=False))
+        if escape_horizons is None:
+            escape_horizons = (2 * self.horizon, 4 * self.horizon, 8 * self.horizon)
+        if (isinstance(escape_horizons, (str, bytes)) or not np.iterable(escape_horizons)
+                or len(escape_horizons) == 0):
+            raise ValueError(f"escape_horizons must be a non-empty sequence of integers >= 1; "
+                             f"got {escape_horizons!r}")
+        self.escape_horizons = tuple(int(check_scalar(h, "escape_horizons", numbers.Integral,
+                                                      low=1)) for h in escape_horizons)
+        self.escape_samples = check_scalar(escape_samples, "escape_samples", numbers.Integral,
+                                           low=1)
         self.scale = None if scale is None else np.asarray(scale, np.float64)
         if self.scale is not None and (self.scale.shape != (transitions.state_dim,)
                                        or not np.all(self.scale > 0)):
@@ -124,11 +160,20 @@ class GoalReacher:
         self._sources = None
         self._goals = OrderedDict()
         self.goal_seconds_ = 0.0
+        self._paths = {}  # escapes under way: batch row -> its path (see _follow)
+        self._waits = {}  # batch row -> steps before it searches again after a failed search
+        self._marks = {}  # batch row -> [goal, steps since its mark, its distance then]
+        if self.escape_radius is not None:
+            self._escape_ahead = [_later(tr, h) for h in self.escape_horizons]
+            zn = tr.next_observations
+            self._z_next = zn if self.scale is None else zn / self.scale
 
     def __repr__(self):
         widen = f", k_max={self.k_max}" if self.k_max > self.k else ""
+        escape = (f", escape_radius={self.escape_radius:g}"
+                  if self.escape_radius is not None else "")
         return (f"GoalReacher({self.distance!r}, k={self.k}{widen}, rule={self.rule!r}, "
-                f"horizon={self.horizon})")
+                f"horizon={self.horizon}{escape})")
 
     # -- goals ------------------------------------------------------------------------------
     def _check_goals(self, goals, name="goal"):
@@ -183,6 +228,8 @@ class GoalReacher:
     # -- acting -----------------------------------------------------------------------------
     def choose(self, obs, goal):
         """The sample whose action :meth:`act` copies, for each row: ``(n,)`` sample indices.
+        With ``escape_radius`` set, each call is a step of the rows' episodes: it moves their
+        escapes on.
 
         Shape:
             obs ``(n, d)``, goal ``(n, d)`` or ``(d,)`` -> ``(n,)``.
@@ -196,32 +243,142 @@ class GoalReacher:
                              f"{len(G)} goals")
         z = X if self.scale is None else X / self.scale
         out = np.empty(len(X), np.int64)
+        free = np.ones(len(X), bool)  # rows not on an escape's path
+        if max(self._paths.keys() | self._waits.keys() | self._marks.keys(),
+               default=-1) >= len(X):
+            self.reset()  # another batch: its rows are others
+        for i in list(self._paths):
+            j = self._follow(i, z[i], G[i])
+            if j >= 0:
+                out[i], free[i] = j, False
         goals, which = np.unique(G, axis=0, return_inverse=True)
         for gi, g in enumerate(goals):
-            self._choose(z, np.flatnonzero(which.reshape(-1) == gi), g, out)
+            rows = np.flatnonzero((which.reshape(-1) == gi) & free)
+            stuck, here = self._choose(z, rows, g, out)
+            if self.escape_radius is not None:
+                key = g.tobytes()
+                stuck = set(stuck.tolist()) | self._stalled(rows, here, key)
+                for i in rows.tolist():  # a failed search's wait counts the row's steps
+                    wait = self._waits.get(i)
+                    if wait is not None:
+                        wait[1] -= 1
+                        if wait[0] != key or wait[1] < 0:
+                            del self._waits[i]
+                for i in sorted(stuck):
+                    if i not in self._waits:
+                        self._escape(i, z[i], G[i], g, out)
         return out
 
+    def reset(self):
+        """Forget the escapes under way (a new episode); returns ``self``."""
+        self._paths.clear()
+        self._waits.clear()
+        self._marks.clear()
+        return self
+
+    def _stalled(self, rows, here, key):
+        """The rows whose distance to the goal fell by less than ``min_progress * horizon``
+        over their last ``horizon`` steps: the candidates promised progress that the copied
+        actions did not make (an agent pressed into a corner)."""
+        out = set()
+        for i, h in zip(rows.tolist(), here.tolist()):
+            m = self._marks.get(i)
+            if m is None or m[0] != key:
+                self._marks[i] = [key, 0, h]
+                continue
+            m[1] += 1
+            if m[1] >= self.horizon:
+                if not h <= m[2] - self.min_progress * self.horizon:
+                    out.add(i)
+                self._marks[i] = [key, 0, h]
+        return out
+
+    # an escape's path: its episode's rows from `row` to `end`; each step steers toward the
+    # state _LEAD rows past the agent's place on it (the nearest of the next _WINDOW rows)
+    _LEAD, _WINDOW = 5, 20
+
+    def _escape(self, i, zi, goal, g, out):
+        """Start an escape for row ``i`` (scaled state ``zi``) if one promises progress."""
+        d = self._distances(g)
+        ball = np.sort(self.tree_.query_ball_point(zi, self.escape_radius))
+        if len(ball) > self.escape_samples:
+            ball = ball[np.linspace(0, len(ball) - 1, self.escape_samples).astype(np.int64)]
+        if not len(ball):
+            self._waits[i] = [goal.tobytes(), self.horizon]
+            return
+        _, near = self.tree_.query(zi, k=min(self.k, self.tree_.n))
+        here = d[self._obs_row[np.atleast_1d(near)]].min()
+        best = None
+        for h, ahead in zip(self.escape_horizons, self._escape_ahead):
+            s = d[self._next_row[ahead[ball]]]
+            s[ahead[ball] - ball <= self._LEAD] = np.inf  # no path to follow: its episode ends
+            j = int(np.argmin(s))
+            # the base rule's bar: a bar growing with h would bar every path near the goal
+            if s[j] <= here - self.min_progress * self.horizon and (best is None or
+                                                                    s[j] < best[0]):
+                best = (s[j], ball[j], ahead[ball[j]], h)
+        if best is None:  # the search is the step's dearest part: not again at once
+            self._waits[i] = [goal.tobytes(), self.horizon]
+            return
+        self._paths[i] = dict(goal=goal.tobytes(), row=int(best[1]), end=int(best[2]),
+                              left=2 * best[3])
+        self._marks.pop(i, None)  # progress is measured afresh after the path
+        j = self._follow(i, zi, goal)
+        if j >= 0:
+            out[i] = j
+
+    def _follow(self, i, zi, goal):
+        """The sample whose action keeps row ``i`` on its escape's path, or -1 where the path
+        ended (reached, out of time, no longer followed, or another goal)."""
+        p = self._paths[i]
+        p["left"] -= 1
+        if p["goal"] != goal.tobytes() or p["left"] < 0:
+            del self._paths[i]
+            return -1
+        lo = p["row"]
+        rows = np.arange(lo, min(p["end"], lo + self._WINDOW) + 1)
+        m = rows[np.argmin(((self.tree_.data[rows] - zi) ** 2).sum(1))]
+        # the path ends, or the agent has not moved along it for _WINDOW steps (a wall
+        # between it and the path that the candidates' moves do not get round)
+        p["still"] = 0 if m > lo else p.get("still", 0) + 1
+        if m + self._LEAD > p["end"] or p["still"] > self._WINDOW:
+            del self._paths[i]
+            return -1
+        p["row"] = int(m)
+        target = self._z_next[m + self._LEAD]
+        _, cand = self.tree_.query(zi, k=min(self.k, self.tree_.n))
+        cand = np.atleast_1d(cand)
+        # where each candidate's move would take the agent (its move from here, not from
+        # where the candidate was: a far candidate's own successor says little)
+        lands = zi + self._z_next[cand] - self.tree_.data[cand]
+        return int(cand[np.argmin(((lands - target) ** 2).sum(1))])
+
     def _choose(self, z, rows, g, out):
-        """Fill ``out[rows]`` for the rows of ``z`` (scaled states) heading to goal ``g``."""
+        """Fill ``out[rows]`` for the rows of ``z`` (scaled states) heading to goal ``g``;
+        returns the rows where no candidate promises progress (none near the goal) and each
+        row's distance to the goal (by its nearest candidates)."""
         d = self._distances(g)
         k = self.k
+        here0 = None
         while len(rows):
             k = min(k, self.tree_.n)
             _, cand = self.tree_.query(z[rows], k=k)
             cand = cand.reshape(len(rows), k)
             here = d[self._obs_row[cand]].min(axis=1)  # how far the goal is, by the nearest
+            if here0 is None:
+                here0 = here
             s = self._score(d, cand)
             # near the goal: by the successor alone (a widened row is never near)
             near = (here <= self.near_goal) if k == self.k else np.zeros(len(rows), bool)
             s[near] = d[self._next_row[cand[near]]]
             top = s.min(axis=1)
             out[rows] = cand[np.arange(len(rows)), np.argmin(s, axis=1)]  # ties: the nearest
-            if k >= min(self.k_max, self.tree_.n):
-                break
-            # widen where no candidate promises the progress asked for
             bar = (0 if self.rule == "progress" else here) - self.min_progress * self.horizon
             stuck = ~((top <= bar) | near) | np.isinf(top)
-            rows, k = rows[stuck], 2 * k
+            if k >= min(self.k_max, self.tree_.n):
+                return rows[stuck], here0
+            rows, k = rows[stuck], 2 * k  # widen where no candidate promises the progress
+        return rows, np.empty(0)
 
     def act(self, obs, goal):
         """The copied action toward ``goal``.
@@ -253,7 +410,10 @@ class GoalReacher:
                     transitions=self.transitions._payload(), scale=tensors(self.scale),
                     params=dict(k=self.k, rule=self.rule, horizon=self.horizon,
                                 cache=self.cache, k_max=self.k_max,
-                                min_progress=self.min_progress, near_goal=self.near_goal))
+                                min_progress=self.min_progress, near_goal=self.near_goal,
+                                escape_radius=self.escape_radius,
+                                escape_horizons=list(self.escape_horizons),
+                                escape_samples=self.escape_samples))
 
     @classmethod
     def _from_payload(cls, data, device=None):
@@ -291,7 +451,8 @@ def _check_maze_env(env, env_name):
 
 def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 2, 3, 4, 5),
                    progress=False, record=0):
-    """OGBench's goal-reaching evaluation of ``policy`` (anything with ``act(obs, goal)``).
+    """OGBench's goal-reaching evaluation of ``policy`` (anything with ``act(obs, goal)``; a
+    policy with a ``reset()`` method has it called at each episode's start).
 
     For each evaluation task ``i`` (``env.reset(options=dict(task_id=i))``, the goal in
     ``info["goal"]``) ``episodes_per_task`` episodes run to the environment's limit (1000
@@ -340,6 +501,8 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
                 kw = dict(seed=seed) if first else {}
                 first = False
                 obs, info = env.reset(options=dict(task_id=task), **kw)
+                if callable(getattr(policy, "reset", None)):  # a stateful policy's new episode
+                    policy.reset()
                 goal = np.asarray(info["goal"], np.float64)
                 path, success, steps = [obs], False, 0
                 done = False

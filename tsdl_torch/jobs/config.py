@@ -215,6 +215,11 @@ class GoalJobConfig(MazeJobConfig):
     neural_k_max: Optional[int] = _f(None, "override: its k_max (None: goal_k, off)", low=1)
     neural_near_goal: Optional[float] = _f(0.0, "override: its near_goal (0: off; None: "
                                            "GoalReacher's default)", low=0)
+    escape_radius: Optional[float] = _f(None, "GoalReacher's escape_radius for the exact (and "
+                                        "chained) distance's policy, in raw xy units (None: "
+                                        "off)", low=0, low_open=True)
+    neural_escape_radius: Optional[float] = _f(None, "the network's escape_radius (None: off)",
+                                               low=0, low_open=True)
     # a chained network acts with the exact distance's policy (rule, goal_k_max, horizon):
     # its chains behave like the graph's paths. Large stitch, 10 episodes a task: 0.92 with it,
     # 0.80 with the network's own (bench/goal_variants.py, docs/goals.md)
