@@ -167,13 +167,15 @@ class MazeJobConfig(QuasimetricJobConfig):
                                      low_open=True)
     field_task: int = _f(1, "task whose goal the distance-field image shows", low=1, high=5)
     results_root: str = _f("results/pointmaze", "folder of the result files and images")
-    # overrides of the trainer's defaults for a million states: a Dijkstra row costs about a
-    # second there, so fewer rows in the pool and in the evaluation splits, refreshed less often
+    # overrides of the trainer's defaults for a million states: a Dijkstra row costs 0.28 s
+    # there (giant stitch, one thread), so fewer rows in the evaluation splits, and fewer pool
+    # rows replaced at a refresh: 8 of the 256 every 50 steps cost about a tenth of the fit's
+    # time. This turnover (850 sources in a fit, against 200 with a pool of 64 and 8 rows every
+    # 200 steps, the earlier overrides) gave networks nearer the truth (giant stitch, novel
+    # positions: Spearman 0.988 against 0.982; tasks 0.992 against 0.981; docs/datasets.md)
     time_limit: Optional[float] = _f(1800.0, "override: seconds of the neural fit (30 min)",
                                      low=0, low_open=True)
     steps: int = _f(1_000_000, "override: step cap (the time limit ends the fit first)", low=1)
-    source_pool: int = _f(64, "override: Dijkstra rows kept for global pairs", low=1)
-    refresh_every: int = _f(200, "override: steps between partial refreshes of the pool", low=1)
     refresh_count: int = _f(8, "override: pool rows replaced at each refresh", low=1)
     eval_every: int = _f(2000, "override: steps between held-out evaluations", low=1)
     eval_sources: int = _f(50, "override: sources of each held-out split of the fit", low=1)
