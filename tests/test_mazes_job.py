@@ -158,3 +158,17 @@ def test_a_killed_maze_job_keeps_the_records_of_its_finished_stages(tmp_path, mo
     assert job.main(TINY + [f"run_root={tmp_path / 'runs'}", "stages=[data,graph]"]) == 0
     again = json.loads((run / "metrics.json").read_text())["graph"]
     assert again == m["graph"]
+
+
+def test_a_maze_config_may_hold_the_goal_jobs_keys(tmp_path):
+    from tsdl_torch.config import load_config
+    from tsdl_torch.jobs.config import GoalJobConfig, MazeJobConfig
+    path = tmp_path / "maze.yaml"
+    path.write_text("env: pointmaze-giant-v0\nfourier: 8\nneural_escape_radius: 1.5\n")
+    assert load_config(MazeJobConfig, path).fourier == 8  # the maze job leaves the key alone
+    assert load_config(GoalJobConfig, path).neural_escape_radius == 1.5
+    with pytest.raises(ValueError, match="unknown config key 'neural_escape_radius'"):
+        load_config(MazeJobConfig, path, ["neural_escape_radius=2"])  # not on its command line
+    with pytest.raises(ValueError, match="unknown config key 'neural_escape_radios'"):
+        path.write_text("neural_escape_radios: 1.5\n")
+        load_config(MazeJobConfig, path)

@@ -152,6 +152,10 @@ def load_config(cls, path=None, overrides=()):
             raise ValueError(f"config file {str(path)!r} is not valid YAML: {exc}") from exc
         if not isinstance(values, dict):
             raise ValueError(f"config file {str(path)!r} must hold a mapping of keys to values")
+        # keys of another job that reads the same file (a maze config's goal-policy keys): the
+        # file may hold them, an override may not
+        for key in cls.__dict__.get("shared_file_keys", ()):
+            values.pop(key, None)
     for item in overrides:
         key, sep, raw = item.partition("=")
         if not sep:

@@ -6,6 +6,7 @@ it is written once.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Optional
 
@@ -220,8 +221,9 @@ class GoalJobConfig(MazeJobConfig):
     escape_radius: Optional[float] = _f(None, "GoalReacher's escape_radius for the exact (and "
                                         "chained) distance's policy, in raw xy units (None: "
                                         "off)", low=0, low_open=True)
-    neural_escape_radius: Optional[float] = _f(None, "the network's escape_radius (None: off)",
-                                               low=0, low_open=True)
+    neural_escape_radius: Optional[float] = _f(None, "the network's escape_radius (None: off; "
+                                               "the giant configs set 1.0)", low=0,
+                                               low_open=True)
     # a chained network acts with the exact distance's policy (rule, goal_k_max, horizon):
     # its chains behave like the graph's paths. Large stitch, 10 episodes a task: 0.92 with it,
     # 0.80 with the network's own (bench/goal_variants.py, docs/goals.md)
@@ -232,3 +234,9 @@ class GoalJobConfig(MazeJobConfig):
                          "hops to", low=1)
     record: int = _f(2, "trajectories per task drawn over the maze", low=0)
 
+
+
+# train.mazes and train.goals read one YAML: the maze job leaves the goal job's keys to it
+MazeJobConfig.shared_file_keys = tuple(sorted(
+    {f.name for f in dataclasses.fields(GoalJobConfig)}
+    - {f.name for f in dataclasses.fields(MazeJobConfig)}))
