@@ -165,6 +165,9 @@ class GoalReacher:
         self._marks = {}  # batch row -> [goal, steps since its mark, its distance then]
         if self.escape_radius is not None:
             self._escape_ahead = [_later(tr, h) for h in self.escape_horizons]
+            # the chained run (episode) of each row: an escape scores one row per run
+            ends = _later(tr, len(tr) + 1)
+            self._run = np.r_[0, np.cumsum(ends[1:] != ends[:-1])]
             zn = tr.next_observations
             self._z_next = zn if self.scale is None else zn / self.scale
 
@@ -301,6 +304,12 @@ class GoalReacher:
         """Start an escape for row ``i`` (scaled state ``zi``) if one promises progress."""
         d = self._distances(g)
         ball = np.sort(self.tree_.query_ball_point(zi, self.escape_radius))
+        if len(ball):
+            # an episode's first row within the radius: a hover cluster holds a few episodes
+            # of many rows each, and the episodes that leave it would be drawn rarely (rows
+            # and runs ascend together, so the sorted rows need no second sort)
+            run = self._run[ball]
+            ball = ball[np.r_[True, run[1:] != run[:-1]]]
         if len(ball) > self.escape_samples:
             ball = ball[np.linspace(0, len(ball) - 1, self.escape_samples).astype(np.int64)]
         if not len(ball):
@@ -311,7 +320,7 @@ class GoalReacher:
         best = None
         for h, ahead in zip(self.escape_horizons, self._escape_ahead):
             s = d[self._next_row[ahead[ball]]]
-            s[ahead[ball] - ball <= self._LEAD] = np.inf  # no path to follow: its episode ends
+            s[ahead[ball] - ball < self.horizon] = np.inf  # a path shorter than the look-ahead
             j = int(np.argmin(s))
             # the base rule's bar: a bar growing with h would bar every path near the goal
             if s[j] <= here - self.min_progress * self.horizon and (best is None or
@@ -342,6 +351,8 @@ class GoalReacher:
         # between it and the path that the candidates' moves do not get round)
         p["still"] = 0 if m > lo else p.get("still", 0) + 1
         if m + self._LEAD > p["end"] or p["still"] > self._WINDOW:
+            if p["still"] > self._WINDOW:  # not followed: no new search at once
+                self._waits[i] = [p["goal"], self.horizon]
             del self._paths[i]
             return -1
         p["row"] = int(m)
