@@ -1,0 +1,49 @@
+"""Where the network's goal policy fails on one task, and what its escapes did (this stop's
+traces behind GoalReacher's escape_radius; docs/design.md, "Escapes").
+
+    python research/goals/traps.py configs/pointmaze_giant_navigate.yaml 5 \
+        runs/pointmaze-giant-navigate-v0__mazes__0 [key=value ...]
+
+Runs 6 episodes of the task with the config's network policy (escapes within 1 unit unless
+an override says otherwise), and prints each episode's end with the network's and the exact
+graph's distance to the goal there, the positions every 50 steps of the failed ones, and each
+escape search: where it ran and the path it chose (its rows and the state it leads to), or
+None. Written against the current code.
+"""
+import sys, numpy as np
+from pathlib import Path
+import tsdl_torch as T
+from tsdl_torch.config import load_config
+from tsdl_torch.jobs.config import GoalJobConfig
+from tsdl_torch.jobs.goals import policies
+from tsdl_torch.jobs.mazes import dataset_files
+from tsdl_torch.goals import evaluate_goals, GoalReacher
+
+cfg = load_config(GoalJobConfig, sys.argv[1], ["threads=1", "neural_escape_radius=1.0"] + sys.argv[4:])
+task = int(sys.argv[2]); run = Path(sys.argv[3])
+T.set_threads(1)
+_, train, _, _ = dataset_files(cfg)
+tr = T.Transitions.from_ogbench(train)
+cfg.distances = ["neural", "exact"]
+ps = policies(cfg, tr, run)
+pol, ex = ps["neural"], ps["exact"]
+log = []
+orig = GoalReacher._escape
+def spy(self, i, zi, goal, g, out):
+    orig(self, i, zi, goal, g, out)
+    p = self._paths.get(i)
+    log.append((zi.copy(), None if p is None else (p["row"], p["end"], tr.next_observations[p["end"]].round(1))))
+GoalReacher._escape = spy
+r = evaluate_goals(pol, cfg.env, episodes_per_task=6, seed=0, tasks=(task,), record=6)
+print("success", r[f"task{task}"])
+for path, goal, succ in r["trajectories"][task]:
+    end = path[-1]
+    dn, de = pol._distances(goal), ex._distances(goal)
+    _, c = pol.tree_.query(end, k=16)
+    if not succ:
+        print("   path every 50:", [tuple(p.round(1)) for p in path[::50]])
+    print("success", succ, "steps", len(path), "end", end.round(2), "goal", goal.round(2),
+          f"here neural {dn[pol._obs_row[c]].min():.0f} exact {de[ex._obs_row[c]].min():.0f}")
+print("escape searches", len(log), "found", sum(p is not None for _, p in log))
+for z, p in log[:40]:
+    print(z.round(1), p)
