@@ -237,11 +237,15 @@ def test_an_escape_follows_the_data_out_of_a_trap():
     assert not run(short)[0]
     # the path is a row's state: a batch keeps one per row, and reset() forgets them
     pol.reset()
-    X = np.array([[0.9, 0.0], [2.4, 0.5]])
+    X = np.array([[2.4, 0.5], [0.9, 0.0]])  # the second row is at the pusher
     pol.act(X, goal)
-    assert list(pol._paths) == [0]
-    pol.act(X[:1], goal)  # another batch: its rows are others, the paths go
-    assert list(pol._paths) == [0] and pol.reset()._paths == {}
+    assert list(pol._paths) == [1]
+    pol.act(X, goal)  # the same batch: row 1 keeps its path
+    assert list(pol._paths) == [1]
+    pol.act(X[:1], goal)  # a batch of one: its rows are others, the paths go
+    assert pol._paths == {}
+    pol.act(X, goal)
+    assert list(pol._paths) == [1] and pol.reset()._paths == {}
     assert "escape_radius=1" in repr(pol)
     # where the candidates promise progress that the moves do not make, the agent stalls at
     # the wall: no progress over `horizon` steps also starts an escape

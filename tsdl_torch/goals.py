@@ -87,7 +87,7 @@ class GoalReacher:
         candidate whose move, made from the agent's state, lands nearest to the episode's
         state a few transitions ahead of the agent's place on it; then act toward the goal
         again. A trap is a spot that every near candidate's future scores no better than: the
-        still samples of a data-collecting agent hovering at its own goal, or a network's
+        samples of a data-collecting agent hovering about its own goal, or a network's
         underestimate across a wall; or an agent whose distance to the goal fell by less than
         ``min_progress * horizon`` over its last ``horizon`` steps (copied actions that a
         corner stops). A row whose search finds no such path searches again after
@@ -150,7 +150,8 @@ class GoalReacher:
         tr = transitions
         # the distinct states whose distances to a goal the scores read: the samples and their
         # successors (the states `horizon` transitions on are successors too)
-        self._ahead = _later(tr, self.horizon)
+        run_end = _run_ends(tr) if self.horizon > 1 or escape_radius is not None else None
+        self._ahead = _later(tr, self.horizon, run_end)
         self.states_, inv = np.unique(np.concatenate([tr.observations, tr.next_observations]),
                                       axis=0, return_inverse=True)
         inv = inv.reshape(-1)
@@ -164,10 +165,9 @@ class GoalReacher:
         self._waits = {}  # batch row -> steps before it searches again after a failed search
         self._marks = {}  # batch row -> [goal, steps since its mark, its distance then]
         if self.escape_radius is not None:
-            self._escape_ahead = [_later(tr, h) for h in self.escape_horizons]
+            self._escape_ahead = [_later(tr, h, run_end) for h in self.escape_horizons]
             # the chained run (episode) of each row: an escape scores one row per run
-            ends = _later(tr, len(tr) + 1)
-            self._run = np.r_[0, np.cumsum(ends[1:] != ends[:-1])]
+            self._run = np.r_[0, np.cumsum(run_end[1:] != run_end[:-1])]
             zn = tr.next_observations
             self._z_next = zn if self.scale is None else zn / self.scale
 
@@ -260,6 +260,7 @@ class GoalReacher:
             stuck, here = self._choose(z, rows, g, out)
             if self.escape_radius is not None:
                 key = g.tobytes()
+                far = dict(zip(rows.tolist(), here.tolist()))  # each row's distance now
                 stuck = set(stuck.tolist()) | self._stalled(rows, here, key)
                 for i in rows.tolist():  # a failed search's wait counts the row's steps
                     wait = self._waits.get(i)
@@ -269,7 +270,7 @@ class GoalReacher:
                             del self._waits[i]
                 for i in sorted(stuck):
                     if i not in self._waits:
-                        self._escape(i, z[i], G[i], g, out)
+                        self._escape(i, z[i], G[i], g, far[i], out)
         return out
 
     def reset(self):
@@ -300,8 +301,9 @@ class GoalReacher:
     # state _LEAD rows past the agent's place on it (the nearest of the next _WINDOW rows)
     _LEAD, _WINDOW = 5, 20
 
-    def _escape(self, i, zi, goal, g, out):
-        """Start an escape for row ``i`` (scaled state ``zi``) if one promises progress."""
+    def _escape(self, i, zi, goal, g, here, out):
+        """Start an escape for row ``i`` (scaled state ``zi``, ``here`` from the goal by its
+        nearest candidates) if one promises progress."""
         d = self._distances(g)
         ball = np.sort(self.tree_.query_ball_point(zi, self.escape_radius))
         if len(ball):
@@ -315,8 +317,6 @@ class GoalReacher:
         if not len(ball):
             self._waits[i] = [goal.tobytes(), self.horizon]
             return
-        _, near = self.tree_.query(zi, k=min(self.k, self.tree_.n))
-        here = d[self._obs_row[np.atleast_1d(near)]].min()
         best = None
         for h, ahead in zip(self.escape_horizons, self._escape_ahead):
             s = d[self._next_row[ahead[ball]]]
@@ -433,19 +433,27 @@ class GoalReacher:
                    scale=arrays(data["scale"]), **data["params"])
 
 
-def _later(tr, horizon):
-    """For each row, the row whose next observation is ``horizon`` transitions after the row's
-    observation in its episode (``horizon - 1`` rows on, or the last row of its chained run)."""
+def _run_ends(tr):
+    """The last row of each row's chained run (its episode's rows in order): rows i and i + 1
+    chain when i + 1's observation is i's next one, in one episode that goes on."""
     n = len(tr)
-    if horizon == 1:
-        return np.arange(n)
-    # rows i and i + 1 chain when i + 1's observation is i's next one, in one episode
     chain = np.all(tr.next_observations[:-1] == tr.observations[1:], axis=1)
     if tr.episodes is not None:
         chain &= tr.episodes[:-1] == tr.episodes[1:]
     chain &= ~(tr.terminated | tr.truncated)[:-1]
-    breaks = np.r_[np.flatnonzero(~chain), n - 1]  # the last row of each chained run
-    run_end = breaks[np.searchsorted(breaks, np.arange(n))]
+    breaks = np.r_[np.flatnonzero(~chain), n - 1]
+    return breaks[np.searchsorted(breaks, np.arange(n))]
+
+
+def _later(tr, horizon, run_end=None):
+    """For each row, the row whose next observation is ``horizon`` transitions after the row's
+    observation in its episode (``horizon - 1`` rows on, or the last row of its chained run;
+    ``run_end``: :func:`_run_ends`, when the caller has it)."""
+    n = len(tr)
+    if horizon == 1:
+        return np.arange(n)
+    if run_end is None:
+        run_end = _run_ends(tr)
     return np.minimum(np.arange(n) + horizon - 1, run_end)
 
 

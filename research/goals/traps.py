@@ -29,8 +29,8 @@ ps = policies(cfg, tr, run)
 pol, ex = ps["neural"], ps["exact"]
 log = []
 orig = GoalReacher._escape
-def spy(self, i, zi, goal, g, out):
-    orig(self, i, zi, goal, g, out)
+def spy(self, i, zi, goal, g, here, out):
+    orig(self, i, zi, goal, g, here, out)
     p = self._paths.get(i)
     log.append((zi.copy(), None if p is None else (p["row"], p["end"], tr.next_observations[p["end"]].round(1))))
 GoalReacher._escape = spy
