@@ -170,10 +170,11 @@ class MazeJobConfig(QuasimetricJobConfig):
     results_root: str = _f("results/pointmaze", "folder of the result files and images")
     # overrides of the trainer's defaults for a million states: a Dijkstra row costs 0.28 s
     # there (giant stitch, one thread), so fewer rows in the evaluation splits, and fewer pool
-    # rows replaced at a refresh: 8 of the 256 every 50 steps cost about a tenth of the fit's
-    # time. This turnover (850 sources in a fit, against 200 with a pool of 64 and 8 rows every
-    # 200 steps, the earlier overrides) gave networks nearer the truth (giant stitch, novel
-    # positions: Spearman 0.988 against 0.982; tasks 0.992 against 0.981; docs/datasets.md)
+    # rows replaced at a refresh: 8 of the 256 every 50 steps, about 2.2 s of search per 15 s
+    # of steps (the refitted giant fits ran 0.30 s a step). That draws about 1,200 source rows
+    # in a 30-minute fit, against about 210 with the earlier pool of 64 and 8 rows every 200
+    # steps; the refits came nearer the truth (giant stitch, novel positions: Spearman 0.988
+    # against 0.982; tasks 0.992 against 0.981; docs/datasets.md)
     time_limit: Optional[float] = _f(1800.0, "override: seconds of the neural fit (30 min)",
                                      low=0, low_open=True)
     steps: int = _f(1_000_000, "override: step cap (the time limit ends the fit first)", low=1)
