@@ -253,6 +253,9 @@ def test_an_escape_follows_the_data_out_of_a_trap():
     assert not run(GoalReacher(T.L2Distance(), tr, **kw))[0]
     assert run(GoalReacher(T.L2Distance(), tr, escape_radius=1.0, escape_horizons=(8, 32),
                            **kw))[0]
+    # also where the candidates may widen (a row that is not widened still counts its stall)
+    assert run(GoalReacher(T.L2Distance(), tr, escape_radius=1.0, escape_horizons=(8, 32),
+                           k_max=64, **kw))[0]
 
 
 def test_escape_parameters_are_checked_and_saved(tmp_path):

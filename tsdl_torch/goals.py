@@ -389,7 +389,7 @@ class GoalReacher:
             if k >= min(self.k_max, self.tree_.n):
                 return rows[stuck], here0
             rows, k = rows[stuck], 2 * k  # widen where no candidate promises the progress
-        return rows, np.empty(0)
+        return rows, (np.empty(0) if here0 is None else here0)
 
     def act(self, obs, goal):
         """The copied action toward ``goal``.
