@@ -3,10 +3,13 @@
     python bench/goal_variants.py --config configs/pointmaze_medium_navigate.yaml
         [--distance exact] [--episodes 10] [--variants successor:16:1 progress:64:1 ...]
 
-Each variant is ``rule:k:horizon[:k_max[:near_goal[:escape_radius]]]`` (GoalReacher's
-parameters: widen the candidates up to ``k_max`` where none promises progress; within
-``near_goal`` of the goal score by the successor alone, default ``horizon - 1``; escape a trap
-along the data's episodes within ``escape_radius``, default off). The distance is the one
+Each variant is ``rule:k:horizon[:k_max[:near_goal[:escape_radius[:min_move]]]]``
+(GoalReacher's parameters: widen the candidates up to ``k_max`` where none promises progress;
+within ``near_goal`` of the goal score by the successor alone, default ``horizon - 1``; escape
+a trap along the data's episodes within ``escape_radius``, default off; where none promises
+progress, the nearest samples that move at least ``min_move`` over the horizon join the
+candidates, default off). An empty field keeps its default: ``successor:16:50:16:0::1.0``
+sets k_max, near_goal and min_move. The distance is the one
 ``python -m train.mazes`` saved for the config (``exact``: graph.pt, ``neural``: model.pt;
 ``l2``: plain L2). For each variant: the success over the five tasks (``--episodes`` a task,
 the same episodes for every variant), each task's, the mean steps to success, and the
@@ -72,21 +75,23 @@ def main():
            if isinstance(base.distance, T.WaypointDistance) else "")
     print(f"{train.name}, {a.distance} distance{way}, {a.episodes} episodes a task")
     print(f"{'rule':>10} {'k':>4} {'horizon':>7} {'k_max':>6} {'near':>5} {'escape':>6} "
-          f"{'success':>8}   "
+          f"{'move':>5} {'success':>8}   "
           f"tasks 1-5            {'steps':>6} {'ms/step':>8}")
     for v in a.variants:
         rule, k, horizon, *more = v.split(":")
+        more = [None if m == "" else m for m in more] + [None] * 4
         policy = T.GoalReacher(base.distance, tr, k=int(k), rule=rule, horizon=int(horizon),
-                               k_max=int(more[0]) if more else None,
-                               near_goal=float(more[1]) if len(more) > 1 else None,
-                               escape_radius=float(more[2]) if len(more) > 2 else None,
+                               k_max=None if more[0] is None else int(more[0]),
+                               near_goal=None if more[1] is None else float(more[1]),
+                               escape_radius=None if more[2] is None else float(more[2]),
+                               min_move=None if more[3] is None else float(more[3]),
                                goal_check=base.goal_check)
         t0 = time.perf_counter()
         r = T.evaluate_goals(policy, cfg.env, a.episodes, a.seed)
         tasks = " ".join(f"{r[f'task{i}']:.2f}" for i in range(1, 6))
         escape = f"{policy.escape_radius:g}" if policy.escape_radius else "-"
         print(f"{rule:>10} {k:>4} {horizon:>7} {policy.k_max:>6} {policy.near_goal:>5g} "
-              f"{escape:>6} "
+              f"{escape:>6} {policy.min_move or 0:>5g} "
               f"{r['success']:>8.3f}   {tasks}   "
               f"{r['steps_to_success']:>6.0f} {1000 * r['seconds_per_step']:>8.2f}"
               f"   ({time.perf_counter() - t0:.0f} s)", flush=True)

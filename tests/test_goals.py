@@ -125,6 +125,30 @@ def test_candidates_widen_where_the_nearest_stand_still():
         GoalReacher(T.L2Distance(), tr, near_goal=-1)
 
 
+def test_moving_samples_join_where_a_cluster_stands_still(tmp_path):
+    # as above: widening by count stays in the cluster; the samples that move reach past it
+    rng = np.random.default_rng(0)
+    stand = rng.uniform(-0.05, 0.05, (30, 1))
+    obs, nxt = np.r_[stand, [[0.3]]], np.r_[stand, [[1.3]]]
+    act = np.r_[np.zeros(30, int), [1]]
+    tr = T.Transitions(obs, act, np.zeros(31), nxt, np.zeros(31, bool), np.ones(31, bool))
+    kw = dict(k=4, k_max=8)
+    assert GoalReacher(T.L2Distance(), tr, **kw).act([0.0], [5.0]) == 0
+    pol = GoalReacher(T.L2Distance(), tr, min_move=0.5, **kw)
+    assert pol.act([0.0], [5.0]) == 1
+    # the goal beside the cluster: a standing candidate promises no progress, but the mover's
+    # move overshoots it, so the best of both stays
+    assert pol.act([0.0], [0.02]) == GoalReacher(T.L2Distance(), tr, **kw).act([0.0], [0.02])
+    assert "min_move=0.5" in repr(pol) and "min_move" not in repr(GoalReacher(T.L2Distance(), tr))
+    pol.save(tmp_path / "p.pt")
+    assert T.load(tmp_path / "p.pt").min_move == 0.5
+    with pytest.raises(ValueError, match="min_move must be >= 0"):
+        GoalReacher(T.L2Distance(), tr, min_move=-1)
+    with pytest.raises(ValueError, match="none moves 2 over the horizon 1 .the most is 1.*"
+                                         "got min_move=2"):
+        GoalReacher(T.L2Distance(), tr, min_move=2)
+
+
 def test_save_load_round_trip_and_bad_goals(tmp_path):
     tr = line_world()
     torch.manual_seed(0)

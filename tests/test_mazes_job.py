@@ -87,6 +87,12 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert [(r["distance"], r["waypoints"]) for r in rows] == [
         ("exact", "0"), ("neural", "0"), ("exact", "0"), ("neural", "40")]
     assert (rows[-1]["rule"], rows[-1]["horizon"]) == ("closest", "20")  # the exact's policy
+    assert goals.main(args + ["episodes_per_task=1", "record=0", "neural_min_move=0.5",
+                              "distances=[neural]"]) == 0  # moving samples join: a new row
+    rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
+    assert [(r["distance"], r["min_move"]) for r in rows] == [
+        ("exact", "0.0"), ("neural", "1.0"), ("exact", "0.0"), ("neural", "0.0"),
+        ("neural", "0.5")]  # the network's default 1.0; the chained one acts as the exact
     # the reports of both jobs, from their result files (another dataset seed's too)
     (tmp_path / "results" / f"{name}-seed2.json").write_text(
         (tmp_path / "results" / f"{name}.json").read_text())
@@ -96,8 +102,9 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert f"| {name}-seed2 | novel |" in distances
     report = (tmp_path / "results" / "goals.md").read_text()
     assert f"| {name} | exact (closest, 16, 1024, 20, 19) |" in report and "| 82 |" in report
-    assert f"| {name} | neural (successor, 16, 16, 50, 0) |" in report
+    assert f"| {name} | neural, moving samples (1) (successor, 16, 16, 50, 0) |" in report
     assert f"| {name} | neural + 40 waypoints (closest, 16, 1024, 20, 19) |" in report
+    assert f"| {name} | neural, moving samples (0.5) (successor, 16, 16, 50, 0) |" in report
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):

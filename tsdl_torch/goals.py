@@ -100,6 +100,14 @@ class GoalReacher:
         The look-aheads of an escape. Default ``(2 * horizon, 4 * horizon, 8 * horizon)``.
     escape_samples : int >= 1
         The most samples an escape scores (evenly spread over those within the radius).
+    min_move : float >= 0, optional
+        Where no candidate promises progress (after any widening), the ``k`` nearest samples
+        whose episode moved at least this far (in the candidate search's units) over the next
+        ``horizon`` transitions join the candidates. A data-collecting agent that stands where
+        its own goal was leaves dense clusters of samples that go nowhere (OGBench's stitch
+        sets: about 60 % of the rows move under 1 unit in 50 steps); inside one, the nearest
+        candidates, however many, are all of them, while the samples that pass through lie a
+        little farther off. Default None (off).
 
     Attributes
     ----------
@@ -109,7 +117,8 @@ class GoalReacher:
 
     def __init__(self, distance, transitions, k=16, rule="successor", horizon=1, scale=None,
                  goal_check=None, cache=8, k_max=None, min_progress=0.25, near_goal=None,
-                 escape_radius=None, escape_horizons=None, escape_samples=1024):
+                 escape_radius=None, escape_horizons=None, escape_samples=1024,
+                 min_move=None):
         if not isinstance(distance, Distance):
             raise ValueError(f"distance must be a tsdl_torch Distance; got "
                              f"{type(distance).__name__}")
@@ -138,6 +147,8 @@ class GoalReacher:
                                                       low=1)) for h in escape_horizons)
         self.escape_samples = check_scalar(escape_samples, "escape_samples", numbers.Integral,
                                            low=1)
+        self.min_move = None if min_move is None else float(check_scalar(
+            min_move, "min_move", numbers.Real, low=0))
         self.scale = None if scale is None else np.asarray(scale, np.float64)
         if self.scale is not None and (self.scale.shape != (transitions.state_dim,)
                                        or not np.all(self.scale > 0)):
@@ -150,14 +161,25 @@ class GoalReacher:
         tr = transitions
         # the distinct states whose distances to a goal the scores read: the samples and their
         # successors (the states `horizon` transitions on are successors too)
-        run_end = _run_ends(tr) if self.horizon > 1 or escape_radius is not None else None
+        run_end = (_run_ends(tr) if self.horizon > 1 or escape_radius is not None
+                   or self.min_move is not None else None)
         self._ahead = _later(tr, self.horizon, run_end)
         self.states_, inv = np.unique(np.concatenate([tr.observations, tr.next_observations]),
                                       axis=0, return_inverse=True)
         inv = inv.reshape(-1)
         self._obs_row, self._next_row = inv[:len(tr)], inv[len(tr):]
-        z = tr.observations if self.scale is None else tr.observations / self.scale
+        z = self._z = tr.observations if self.scale is None else tr.observations / self.scale
+        zn = tr.next_observations if self.scale is None else tr.next_observations / self.scale
         self.tree_ = cKDTree(z)
+        self._moving = None  # the samples that move min_move over the horizon: their tree, rows
+        if self.min_move is not None:
+            moved = np.sqrt(((zn[self._ahead] - z) ** 2).sum(1))
+            rows = np.flatnonzero(moved >= self.min_move)
+            if not len(rows):
+                raise ValueError(f"min_move must leave some samples: none moves "
+                                 f"{self.min_move:g} over the horizon {self.horizon} (the "
+                                 f"most is {moved.max():g}); got min_move={min_move!r}")
+            self._moving = (cKDTree(z[rows]), rows)
         self._sources = None
         self._goals = OrderedDict()
         self.goal_seconds_ = 0.0
@@ -168,15 +190,15 @@ class GoalReacher:
             self._escape_ahead = [_later(tr, h, run_end) for h in self.escape_horizons]
             # the chained run (episode) of each row: an escape scores one row per run
             self._run = np.r_[0, np.cumsum(run_end[1:] != run_end[:-1])]
-            zn = tr.next_observations
-            self._z_next = zn if self.scale is None else zn / self.scale
+            self._z_next = zn
 
     def __repr__(self):
         widen = f", k_max={self.k_max}" if self.k_max > self.k else ""
         escape = (f", escape_radius={self.escape_radius:g}"
                   if self.escape_radius is not None else "")
+        move = f", min_move={self.min_move:g}" if self.min_move is not None else ""
         return (f"GoalReacher({self.distance!r}, k={self.k}{widen}, rule={self.rule!r}, "
-                f"horizon={self.horizon}{escape})")
+                f"horizon={self.horizon}{escape}{move})")
 
     # -- goals ------------------------------------------------------------------------------
     def _check_goals(self, goals, name="goal"):
@@ -229,6 +251,15 @@ class GoalReacher:
         return score
 
     # -- acting -----------------------------------------------------------------------------
+    def _nearest(self, z, k, moving=False):
+        """The ``k`` samples nearest to scaled states ``z`` (``(n, k)``, or ``(k,)`` for one
+        state); ``moving``: of those that move ``min_move``."""
+        tree, rows = self._moving if moving else (self.tree_, None)
+        k = min(k, tree.n)
+        _, c = tree.query(z, k=k)
+        c = np.asarray(c).reshape(np.shape(z)[:-1] + (k,))
+        return c if rows is None else rows[c]
+
     def choose(self, obs, goal):
         """The sample whose action :meth:`act` copies, for each row: ``(n,)`` sample indices.
         With ``escape_radius`` set, each call is a step of the rows' episodes: it moves their
@@ -346,7 +377,7 @@ class GoalReacher:
             return -1
         lo = p["row"]
         rows = np.arange(lo, min(p["end"], lo + self._WINDOW) + 1)
-        m = rows[np.argmin(((self.tree_.data[rows] - zi) ** 2).sum(1))]
+        m = rows[np.argmin(((self._z[rows] - zi) ** 2).sum(1))]
         # the path ends, or the agent has not moved along it for _WINDOW steps (a wall
         # between it and the path that the candidates' moves do not get round)
         p["still"] = 0 if m > lo else p.get("still", 0) + 1
@@ -357,11 +388,10 @@ class GoalReacher:
             return -1
         p["row"] = int(m)
         target = self._z_next[m + self._LEAD]
-        _, cand = self.tree_.query(zi, k=min(self.k, self.tree_.n))
-        cand = np.atleast_1d(cand)
+        cand = self._nearest(zi, self.k)
         # where each candidate's move would take the agent (its move from here, not from
         # where the candidate was: a far candidate's own successor says little)
-        lands = zi + self._z_next[cand] - self.tree_.data[cand]
+        lands = zi + self._z_next[cand] - self._z[cand]
         return int(cand[np.argmin(((lands - target) ** 2).sum(1))])
 
     def _choose(self, z, rows, g, out):
@@ -373,8 +403,7 @@ class GoalReacher:
         here0 = None
         while len(rows):
             k = min(k, self.tree_.n)
-            _, cand = self.tree_.query(z[rows], k=k)
-            cand = cand.reshape(len(rows), k)
+            cand = self._nearest(z[rows], k)
             here = d[self._obs_row[cand]].min(axis=1)  # how far the goal is, by the nearest
             if here0 is None:
                 here0 = here
@@ -387,6 +416,15 @@ class GoalReacher:
             bar = (0 if self.rule == "progress" else here) - self.min_progress * self.horizon
             stuck = ~((top <= bar) | near) | np.isinf(top)
             if k >= min(self.k_max, self.tree_.n):
+                if self._moving is not None and stuck.any():
+                    # the nearest samples that move join the candidates of a stuck row
+                    st = np.flatnonzero(stuck)
+                    both = np.concatenate([cand[st], self._nearest(z[rows[st]], self.k,
+                                                                   moving=True)], axis=1)
+                    sb = self._score(d, both)
+                    out[rows[st]] = both[np.arange(len(st)), np.argmin(sb, axis=1)]
+                    top = sb.min(axis=1)
+                    stuck[st] = ~(top <= bar[st]) | np.isinf(top)
                 return rows[stuck], here0
             rows, k = rows[stuck], 2 * k  # widen where no candidate promises the progress
         return rows, (np.empty(0) if here0 is None else here0)
@@ -424,7 +462,7 @@ class GoalReacher:
                                 min_progress=self.min_progress, near_goal=self.near_goal,
                                 escape_radius=self.escape_radius,
                                 escape_horizons=list(self.escape_horizons),
-                                escape_samples=self.escape_samples))
+                                escape_samples=self.escape_samples, min_move=self.min_move))
 
     @classmethod
     def _from_payload(cls, data, device=None):

@@ -225,6 +225,16 @@ class GoalJobConfig(MazeJobConfig):
     neural_escape_radius: Optional[float] = _f(None, "the network's escape_radius (None: off; "
                                                "the giant configs set 1.0)", low=0,
                                                low_open=True)
+    min_move: Optional[float] = _f(None, "GoalReacher's min_move for the exact (and chained) "
+                                   "distance's policy: where no candidate promises progress, "
+                                   "the nearest samples that move this far over the horizon "
+                                   "join them, in raw xy units (None: off)", low=0)
+    # the network's policy lets the samples that move join where a hover cluster holds it
+    # (GoalReacher's min_move): 50 episodes a task, seed 0, large stitch 95.2 against 88.4
+    # without; giant stitch 95.6 and 95.6, giant navigate 92.0 and 93.6, large navigate 95.2
+    # and 95.2 (docs/goals.md). The exact policy's stays off: medium stitch 94.0 with and
+    # without
+    neural_min_move: Optional[float] = _f(1.0, "the network's min_move (None: off)", low=0)
     # a chained network acts with the exact distance's policy (rule, goal_k_max, horizon):
     # its chains behave like the graph's paths. Large stitch, 10 episodes a task: 0.92 with it,
     # 0.80 with the network's own (bench/goal_variants.py, docs/goals.md)

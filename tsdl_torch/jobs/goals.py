@@ -26,7 +26,7 @@ from .mazes import dataset_files, saved_network
 from .runlog import Run
 
 _CSV = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal", "waypoints",
-        "escape", "goal_seed", "episodes_per_task",
+        "escape", "min_move", "goal_seed", "episodes_per_task",
         "success", "task1", "task2", "task3", "task4", "task5", "steps_to_success",
         "seconds", "ms_per_step", "goal_seconds")
 
@@ -49,10 +49,11 @@ def policies(cfg, tr, run_dir):
                                                      seed=cfg.seed)
         if name == "neural" and not cfg.waypoints:
             kw = dict(rule=cfg.neural_rule, k_max=cfg.neural_k_max, horizon=cfg.neural_horizon,
-                      near_goal=cfg.neural_near_goal, escape_radius=cfg.neural_escape_radius)
+                      near_goal=cfg.neural_near_goal, escape_radius=cfg.neural_escape_radius,
+                      min_move=cfg.neural_min_move)
         else:
             kw = dict(rule=cfg.rule, k_max=cfg.goal_k_max, horizon=cfg.horizon,
-                      escape_radius=cfg.escape_radius)
+                      escape_radius=cfg.escape_radius, min_move=cfg.min_move)
         made[name] = GoalReacher(dist, tr, k=cfg.goal_k, goal_check=mazes.goal_check(cfg.env),
                                  **kw)
     return made
@@ -132,6 +133,7 @@ def run_goals(cfg: GoalJobConfig):
         dict(dataset=name, seed=cfg.seed, distance=d, rule=made[d].rule, k=made[d].k,
              k_max=made[d].k_max, near_goal=made[d].near_goal, horizon=made[d].horizon,
              waypoints=_waypoints(made[d].distance), escape=made[d].escape_radius or 0,
+             min_move=made[d].min_move or 0.0,
              goal_seed=cfg.goal_seed, episodes_per_task=cfg.episodes_per_task,
              ms_per_step=1000 * r["seconds_per_step"],
              **{k: r[k] for k in _CSV if k in r}) for d, r in out.items()])
@@ -145,20 +147,22 @@ def _waypoints(distance):
 
 def _fill_old(row):
     """A row of goals.csv written before a column was: dataset seed 0, no widening, no near
-    goal (GoalReacher then scored by the horizon everywhere), no waypoints, no escapes."""
+    goal (GoalReacher then scored by the horizon everywhere), no waypoints, no escapes, every
+    sample a candidate."""
     row["seed"] = row.get("seed") or "0"
     row["waypoints"] = row.get("waypoints") or "0"
     row["escape"] = row.get("escape") or "0"
+    row["min_move"] = row.get("min_move") or "0.0"
     row["k_max"] = row.get("k_max") or row["k"]
     row["near_goal"] = row.get("near_goal") or "0.0"
 
 
 def append_rows(path, rows):
     """Add ``rows`` to the CSV at ``path``, replacing earlier rows of the same (dataset, seed,
-    distance, rule, k, k_max, horizon, near_goal, waypoints, escape, goal seed): the same
-    policy on the same episodes."""
+    distance, rule, k, k_max, horizon, near_goal, waypoints, escape, min_move, goal seed): the
+    same policy on the same episodes."""
     key = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal",
-           "waypoints", "escape", "goal_seed")
+           "waypoints", "escape", "min_move", "goal_seed")
     old = []
     if path.exists():
         with open(path, newline="") as fh:
@@ -202,7 +206,7 @@ def write_report(results_root):
     for r in rows:
         _fill_old(r)
         by[tuple(r[k] for k in ("dataset", "distance", "rule", "k", "k_max", "horizon",
-                                "near_goal", "waypoints", "escape"))].append(r)
+                                "near_goal", "waypoints", "escape", "min_move"))].append(r)
     methods = list(next(iter(ANCHORS.values())))
     out = ["# PointMaze goal reaching: success (%) on OGBench's five evaluation tasks", "",
            "Written by `python -m train.goals --report` from `results/pointmaze/goals.csv`. "
@@ -214,11 +218,14 @@ def write_report(results_root):
            "steps to success | "
            "ms a step | " + " | ".join(methods) + " |",
            "|---|---|---|---|---|---|" + "---|" * len(methods)]
-    for (dataset, dist, rule, k, k_max, horizon, near, way, escape), rs in sorted(by.items()):
+    for (dataset, dist, rule, k, k_max, horizon, near, way, escape,
+         move), rs in sorted(by.items()):
         if way != "0":
             dist = f"{dist} + {way} waypoints"
         if float(escape):
             dist = f"{dist}, escapes within {float(escape):g}"
+        if float(move):
+            dist = f"{dist}, moving samples ({float(move):g})"
         mean = lambda key: np.mean([float(r[key]) for r in rs])  # noqa: E731
         anchors = ANCHORS.get(dataset, {})
         tasks = " ".join(f"{100 * mean(f'task{t}'):.0f}" for t in range(1, 6))
