@@ -136,6 +136,8 @@ def test_moving_samples_join_where_a_cluster_stands_still(tmp_path):
     assert GoalReacher(T.L2Distance(), tr, **kw).act([0.0], [5.0]) == 0
     pol = GoalReacher(T.L2Distance(), tr, min_move=0.5, **kw)
     assert pol.act([0.0], [5.0]) == 1
+    assert GoalReacher(T.L2Distance(), tr, min_move=0.5, rule="progress", **kw).act(
+        [0.0], [5.0]) == 1
     # the goal beside the cluster: a standing candidate promises no progress, but the mover's
     # move overshoots it, so the best of both stays
     assert pol.act([0.0], [0.02]) == GoalReacher(T.L2Distance(), tr, **kw).act([0.0], [0.02])

@@ -413,7 +413,8 @@ class GoalReacher:
             s[near] = d[self._next_row[cand[near]]]
             top = s.min(axis=1)
             out[rows] = cand[np.arange(len(rows)), np.argmin(s, axis=1)]  # ties: the nearest
-            bar = (0 if self.rule == "progress" else here) - self.min_progress * self.horizon
+            bar = np.broadcast_to((0 if self.rule == "progress" else here)
+                                  - self.min_progress * self.horizon, here.shape)
             stuck = ~((top <= bar) | near) | np.isinf(top)
             if k >= min(self.k_max, self.tree_.n):
                 if self._moving is not None and stuck.any():
