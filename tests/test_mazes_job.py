@@ -61,6 +61,8 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     m3 = json.loads((tmp_path / "results" / f"{name}.json").read_text())
     np.testing.assert_equal(m3["subsample"], m["subsample"])
     assert "sub_graph" in m3["stages"] and "neural" in m3["full"]["novel"]["all"]
+    assert m3["stages"]["graph"] == m["stages"]["graph"]  # reused: the earlier record stays
+    assert m3["stages"]["neural"] == m["stages"]["neural"] and m3["neural"] == m["neural"]
 
     # the goal job reuses them: nothing refitted, one row per distance
     from train import goals

@@ -396,13 +396,16 @@ def run_mazes(cfg: MazeJobConfig):
                 run.scalar(f"{set_name}/{dist_name}_median_rel_error", rec["median_rel_error"])
         record = {k: v for k, v in m.items() if k != "run_dir"}
         result_file = results / f"{stem}.json"
-        if not cfg.subsample and result_file.exists():
-            # a run without the subsample keeps the earlier one's: it does not depend on the
-            # full graph or network (its own are fitted on the subsample)
+        if result_file.exists():
+            # what this run did not record stays as the earlier file has it: a run without
+            # the subsample keeps the earlier one's (it does not depend on the full graph or
+            # network: its own are fitted on the subsample), and a stage reused without its
+            # record (a run folder with no metrics.json: another machine, or a new run folder
+            # beside a copied graph) keeps its record and the network's fit figures
             keep = json.loads(result_file.read_text())
-            record.update({k: v for k, v in keep.items() if k.startswith("sub")})
-            record["stages"] = {**{k: v for k, v in keep.get("stages", {}).items()
-                                   if k.startswith("sub_")}, **record["stages"]}
+            for key, value in keep.items():
+                record.setdefault(key, value)
+            record["stages"] = {**keep.get("stages", {}), **record["stages"]}
         write_json(result_file, record)
     run.finish({f"hparam/{s}_{d}_spearman": m["full"][s]["all"][d]["spearman"]
                 for s in ("dataset", "novel") for d in ("exact", "neural")
