@@ -4,6 +4,11 @@
 # tsdl_torch.mazes.EPSILON, the episodes and steps OGBench's recipe.
 env: pointmaze-large-v0
 dataset_type: navigate
+# Random Fourier features of the position for the network's encoder (QuasimetricDistance's
+# fourier), as on large stitch and the giant sets: the plain encoder is smooth and cuts through
+# the walls between states near in space (docs/goals.md, research/quasimetric/wall_pairs.py).
+fourier: 64
+fourier_scale: 3.0
 # The network's goal policy escapes its traps along the data's episodes (GoalReacher's
 # escape_radius, in xy units): 50 episodes a task, seed 0, medium navigate 100.0 against 96.0
 # without, large navigate 98.0 against 97.2. Not on medium and large stitch, where it cost:
