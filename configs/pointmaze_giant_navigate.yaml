@@ -9,8 +9,3 @@ dataset_type: navigate
 # space, which traps its goal-reaching policy (docs/goals.md, research/quasimetric/wall_pairs.py).
 fourier: 64
 fourier_scale: 3.0
-# The network's goal policy escapes its traps along the data's episodes (GoalReacher's
-# escape_radius, in xy units): 50 episodes a task, seed 0, giant navigate 93.6 against 69.2
-# without, giant stitch 95.6 against 71.2. Not on the smaller sets, where it cost: large
-# stitch 74.0 against 88.4, medium stitch 88.8 against 95.2 (docs/goals.md)
-neural_escape_radius: 1.0

@@ -9,8 +9,3 @@ dataset_type: navigate
 # the walls between states near in space (docs/goals.md, research/quasimetric/wall_pairs.py).
 fourier: 64
 fourier_scale: 3.0
-# The network's goal policy escapes its traps along the data's episodes (GoalReacher's
-# escape_radius, in xy units): 50 episodes a task, seed 0, medium navigate 100.0 against 96.0
-# without, large navigate 98.0 against 97.2. Not on medium and large stitch, where it cost:
-# 88.8 against 95.2, 74.0 against 88.4 (docs/goals.md)
-neural_escape_radius: 1.0

@@ -4,8 +4,3 @@
 # tsdl_torch.mazes.EPSILON, the episodes and steps OGBench's recipe.
 env: pointmaze-medium-v0
 dataset_type: navigate
-# The network's goal policy escapes its traps along the data's episodes (GoalReacher's
-# escape_radius, in xy units): 50 episodes a task, seed 0, medium navigate 100.0 against 96.0
-# without, large navigate 98.0 against 97.2. Not on medium and large stitch, where it cost:
-# 88.8 against 95.2, 74.0 against 88.4 (docs/goals.md)
-neural_escape_radius: 1.0

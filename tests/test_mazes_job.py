@@ -104,9 +104,11 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert f"| {name}-seed2 | novel |" in distances
     report = (tmp_path / "results" / "goals.md").read_text()
     assert f"| {name} | exact (closest, 16, 1024, 20, 19) |" in report and "| 82 |" in report
-    assert f"| {name} | neural, moving samples (1) (successor, 16, 16, 50, 0) |" in report
+    assert (f"| {name} | neural, escapes within 1, moving samples (1) (successor, 16, 16, 50, "
+            f"0) |") in report
     assert f"| {name} | neural + 40 waypoints (closest, 16, 1024, 20, 19) |" in report
-    assert f"| {name} | neural, moving samples (0.5) (successor, 16, 16, 50, 0) |" in report
+    assert (f"| {name} | neural, escapes within 1, moving samples (0.5) (successor, 16, 16, "
+            f"50, 0) |") in report
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):
