@@ -4,8 +4,8 @@ traces behind GoalReacher's escape_radius; docs/design.md, "Escapes").
     python research/goals/traps.py configs/pointmaze_giant_navigate.yaml 5 \
         runs/pointmaze-giant-navigate-v0__mazes__0 [key=value ...]
 
-Runs 6 episodes of the task with the config's network policy (escapes within 1 unit unless
-an override says otherwise), and prints each episode's end with the network's and the exact
+Runs 6 episodes of the task (``episodes=N`` for more) with the config's network policy (the
+goal job's: escapes within 1 unit and moving samples unless an override says otherwise), and prints each episode's end with the network's and the exact
 graph's distance to the goal there, the positions every 50 steps of the failed ones, and each
 escape search: where it ran and the path it chose (its rows and the state it leads to), or
 None. Written against the current code.
@@ -19,7 +19,9 @@ from tsdl_torch.jobs.goals import policies
 from tsdl_torch.jobs.mazes import dataset_files
 from tsdl_torch.goals import evaluate_goals, GoalReacher
 
-cfg = load_config(GoalJobConfig, sys.argv[1], ["threads=1", "neural_escape_radius=1.0"] + sys.argv[4:])
+extra = [a for a in sys.argv[4:] if not a.startswith("episodes=")]
+episodes = int(next((a.split("=")[1] for a in sys.argv[4:] if a.startswith("episodes=")), 6))
+cfg = load_config(GoalJobConfig, sys.argv[1], ["threads=1"] + extra)
 task = int(sys.argv[2]); run = Path(sys.argv[3])
 T.set_threads(1)
 _, train, _, _ = dataset_files(cfg)
@@ -34,7 +36,8 @@ def spy(self, i, zi, goal, g, here, out):
     p = self._paths.get(i)
     log.append((zi.copy(), None if p is None else (p["row"], p["end"], tr.next_observations[p["end"]].round(1))))
 GoalReacher._escape = spy
-r = evaluate_goals(pol, cfg.env, episodes_per_task=6, seed=0, tasks=(task,), record=6)
+r = evaluate_goals(pol, cfg.env, episodes_per_task=episodes, seed=0, tasks=(task,),
+                   record=episodes)
 print("success", r[f"task{task}"])
 for path, goal, succ in r["trajectories"][task]:
     end = path[-1]
