@@ -25,8 +25,10 @@ from .config import GoalJobConfig
 from .mazes import dataset_files, saved_network
 from .runlog import Run
 
-_CSV = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal", "waypoints",
-        "escape", "min_move", "goal_seed", "episodes_per_task",
+#: the columns of goals.csv that name a policy: a new GoalReacher setting goes here only
+_POLICY = ("distance", "rule", "k", "k_max", "horizon", "near_goal", "waypoints", "escape",
+           "min_move")
+_CSV = ("dataset", "seed", *_POLICY, "goal_seed", "episodes_per_task",
         "success", "task1", "task2", "task3", "task4", "task5", "steps_to_success",
         "seconds", "ms_per_step", "goal_seconds")
 
@@ -158,11 +160,9 @@ def _fill_old(row):
 
 
 def append_rows(path, rows):
-    """Add ``rows`` to the CSV at ``path``, replacing earlier rows of the same (dataset, seed,
-    distance, rule, k, k_max, horizon, near_goal, waypoints, escape, min_move, goal seed): the
-    same policy on the same episodes."""
-    key = ("dataset", "seed", "distance", "rule", "k", "k_max", "horizon", "near_goal",
-           "waypoints", "escape", "min_move", "goal_seed")
+    """Add ``rows`` to the CSV at ``path``, replacing earlier rows of the same dataset, seed,
+    policy (``_POLICY``) and goal seed: the same policy on the same episodes."""
+    key = ("dataset", "seed", *_POLICY, "goal_seed")
     old = []
     if path.exists():
         with open(path, newline="") as fh:
@@ -205,8 +205,7 @@ def write_report(results_root):
     by = defaultdict(list)
     for r in rows:
         _fill_old(r)
-        by[tuple(r[k] for k in ("dataset", "distance", "rule", "k", "k_max", "horizon",
-                                "near_goal", "waypoints", "escape", "min_move"))].append(r)
+        by[tuple(r[k] for k in ("dataset", *_POLICY))].append(r)
     methods = list(next(iter(ANCHORS.values())))
     out = ["# PointMaze goal reaching: success (%) on OGBench's five evaluation tasks", "",
            "Written by `python -m train.goals --report` from `results/pointmaze/goals.csv`. "
