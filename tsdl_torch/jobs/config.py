@@ -223,11 +223,11 @@ class GoalJobConfig(MazeJobConfig):
                                         "chained) distance's policy, in raw xy units (None: "
                                         "off)", low=0, low_open=True)
     # the network's policy escapes its traps along the data's episodes (GoalReacher's
-    # escape_radius), its moving samples joining (neural_min_move): 50 episodes a task, seed
-    # 0, giant navigate 92.0 against 69.2 without escapes, giant stitch 95.6 against 71.2,
-    # medium navigate 100.0 against 96.0; with the moving samples, medium stitch 98.0 against
-    # 97.6, large stitch 95.6 against 95.2 (without them escapes cost there: 88.8 against
-    # 95.2, 74.0 against 88.4; docs/goals.md)
+    # escape_radius): 50 episodes a task, seed 0, without the moving samples giant navigate
+    # 93.6 against 69.2 without escapes, giant stitch 95.6 against 71.2, medium navigate 100.0
+    # against 96.0; with the moving samples (neural_min_move) medium stitch 98.0 against 97.6,
+    # large stitch 95.6 against 95.2 (without them escapes cost there: 88.8 against 95.2,
+    # 74.0 against 88.4; docs/goals.md)
     neural_escape_radius: Optional[float] = _f(1.0, "the network's escape_radius, in raw xy "
                                                "units (None: off)", low=0, low_open=True)
     min_move: Optional[float] = _f(None, "GoalReacher's min_move for the exact (and chained) "
