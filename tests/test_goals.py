@@ -297,3 +297,24 @@ def test_escape_parameters_are_checked_and_saved(tmp_path):
                        (dict(escape_samples=0), "escape_samples must be >= 1")]:
         with pytest.raises(ValueError, match=match):
             GoalReacher(T.L2Distance(), tr, **bad)
+
+
+def test_evaluate_goals_on_validation_tasks_reports_each_band():
+    env = "pointmaze-medium-v0"
+    tr = mazes.collect_dataset(env, "navigate", 20, 300, seed=0)
+    pol = GoalReacher(T.GraphDistance(T.TSDLGraph.build(tr, 0.1)), tr, k=16)
+    tasks = mazes.validation_tasks(env, 4, seed=1)
+    r = evaluate_goals(pol, env, episodes_per_task=1, seed=2, tasks=tasks)
+    assert r["episodes"] == 4 and len(r["per_task"]) == 4
+    assert r["band_tasks"] == {t["band"]: 1 for t in tasks}
+    assert r["success"] == np.mean(r["per_task"])
+    assert r["bands"] == {t["band"]: s for t, s in zip(tasks, r["per_task"])}
+    assert "task1" not in r
+    again = evaluate_goals(pol, env, episodes_per_task=1, seed=2, tasks=tasks)
+    assert again["per_task"] == r["per_task"]  # the same seed, the same episodes
+    with pytest.raises(ValueError, match="not a mix"):
+        evaluate_goals(pol, env, episodes_per_task=1, tasks=[1, tasks[0]])
+    with pytest.raises(ValueError, match=r"tasks must be evaluation task ids in 1\.\.5"):
+        evaluate_goals(pol, env, episodes_per_task=1, tasks=(6,))
+    with pytest.raises(ValueError, match="non-empty sequence"):
+        evaluate_goals(pol, env, episodes_per_task=1, tasks=[])

@@ -305,3 +305,50 @@ def test_recipes_and_names():
     assert set(mazes.EPSILON) == set(mazes.ENV_NAMES)
     with pytest.raises(ValueError, match="pointmaze-medium-v0"):
         mazes.dataset_name("pointmaze-huge-v0", "navigate")
+
+
+# ---------------------------------------------------------------- validation tasks
+
+
+@pytest.mark.parametrize("env_name", ENV_NAMES)
+def test_validation_tasks_avoid_the_evaluation_tasks_and_span_the_lengths(env_name):
+    tasks = mazes.validation_tasks(env_name, 40, seed=3)
+    assert len(tasks) == 40 and tasks == mazes.validation_tasks(env_name, 40, seed=3)
+    assert tasks != mazes.validation_tasks(env_name, 40, seed=4)
+    lay = mazes.maze_layout(env_name)
+    starts, goals = (lay.xy_to_cell(xy) for xy in mazes.task_goals(env_name))
+    evaluation = {(tuple(a), tuple(b)) for a, b in zip(starts.tolist(), goals.tolist())}
+    free = {tuple(c) for c in lay.free_cells.tolist()}
+    bfs, _ = mazes._cell_tables(env_name)
+    for t in tasks:
+        pair = (tuple(t["init_ij"]), tuple(t["goal_ij"]))
+        assert pair not in evaluation and pair[::-1] not in evaluation
+        assert pair[0] in free and pair[1] in free and pair[0] != pair[1]
+        assert t["cells"] == bfs[pair[1]][pair[0]] > 0
+        lo, hi = map(int, t["band"].split()[0].split("-"))
+        assert lo <= t["cells"] <= hi
+        np.testing.assert_array_equal(t["goal_xy"], lay.cell_to_xy(np.array(t["goal_ij"])))
+    bands = [t["band"] for t in tasks]  # in the order of the bands, short to long
+    order = list(dict.fromkeys(bands))
+    assert len(order) == mazes.VALIDATION_BANDS and bands == sorted(bands, key=order.index)
+    counts = np.bincount([order.index(b) for b in bands])
+    assert counts.max() - counts.min() <= 1  # spread evenly
+    longest = bfs[lay.free_cells[:, 0], lay.free_cells[:, 1]][:, lay.free_cells[:, 0],
+                                                              lay.free_cells[:, 1]].max()
+    assert bands[-1].endswith(f"-{longest} cells")
+
+
+def test_validation_tasks_bad_arguments_and_the_env_takes_them():
+    with pytest.raises(ValueError, match="n must be >= 1"):
+        mazes.validation_tasks(MEDIUM, 0)
+    with pytest.raises(ValueError, match=r"n must be at most \d+ \(the start/goal cell pairs"):
+        mazes.validation_tasks(MEDIUM, 10**6)
+    with pytest.raises(ValueError, match="env_name"):
+        mazes.validation_tasks("pointmaze-huge-v0", 5)
+    import gymnasium
+    import ogbench  # noqa: F401
+    task = mazes.validation_tasks(MEDIUM, 1, seed=0)[0]
+    env = gymnasium.make(MEDIUM)
+    _, info = env.reset(seed=0, options=dict(task_info=task))
+    env.close()
+    assert np.abs(np.asarray(info["goal"]) - task["goal_xy"]).max() <= 1.0  # with its noise

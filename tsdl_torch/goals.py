@@ -497,14 +497,34 @@ def _later(tr, horizon, run_end=None):
 
 
 # -- OGBench's evaluation protocol ------------------------------------------------------------
-def _check_maze_env(env, env_name):
+def _check_goal_env(env, env_name):
     """What ``evaluate_goals`` needs of an env: OGBench's evaluation tasks."""
     base = env.unwrapped
     missing = [a for a in ("task_infos", "num_tasks") if not hasattr(base, a)]
     if missing:
-        raise ValueError(f"env_name must be a goal-conditioned OGBench maze (it needs "
+        raise ValueError(f"env_name must be a goal-conditioned OGBench environment (it needs "
                          f"evaluation tasks: reset(options=dict(task_id=i)) and info['goal']); "
                          f"{env_name!r} has no {', '.join(missing)}")
+
+
+def _task_list(tasks, num_tasks):
+    """``tasks`` as a list of ``(label, reset options, band)``: evaluation task ids or
+    ``task_info`` dicts (validation tasks), not both."""
+    if isinstance(tasks, (dict, str, bytes)) or not np.iterable(tasks) or len(tasks) == 0:
+        raise ValueError(f"tasks must be a non-empty sequence of evaluation task ids or of "
+                         f"task_info dicts; got {tasks!r}")
+    tasks = list(tasks)
+    if all(isinstance(t, dict) for t in tasks):
+        out = []
+        for i, t in enumerate(tasks):
+            info = {k: v for k, v in t.items() if k not in ("band", "cells")}
+            out.append((i + 1, dict(task_info=info), t.get("band")))
+        return out, False
+    for t in tasks:
+        if isinstance(t, bool) or not isinstance(t, numbers.Integral) or not 1 <= t <= num_tasks:
+            raise ValueError(f"tasks must be evaluation task ids in 1..{num_tasks} or task_info "
+                             f"dicts (not a mix); got {t!r}")
+    return [(int(t), dict(task_id=int(t)), None) for t in tasks], True
 
 
 def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 2, 3, 4, 5),
@@ -512,20 +532,25 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
     """OGBench's goal-reaching evaluation of ``policy`` (anything with ``act(obs, goal)``; a
     policy with a ``reset()`` method has it called at each episode's start).
 
-    For each evaluation task ``i`` (``env.reset(options=dict(task_id=i))``, the goal in
-    ``info["goal"]``) ``episodes_per_task`` episodes run to the environment's limit (1000
-    steps in the PointMazes); an episode succeeds if ``info["success"]`` is set at any step (it
-    then ends). ``seed`` seeds the first reset and numpy's global generator too, since OGBench
-    draws the reset noise from it; the caller's global state is restored afterwards.
+    Each task runs ``episodes_per_task`` episodes to the environment's own step limit (1000
+    steps in the PointMazes), the goal taken from ``info["goal"]``; an episode succeeds if
+    ``info["success"]`` is set at any step (it then ends). A task is an evaluation task id
+    ``i`` (``env.reset(options=dict(task_id=i))``: OGBench's protocol, the published numbers)
+    or a ``task_info`` dict (``env.reset(options=dict(task_info=...))``): the validation tasks
+    of :func:`tsdl_torch.mazes.validation_tasks`, on which settings are chosen. ``seed`` seeds
+    the first reset and numpy's global generator too, since OGBench draws the reset noise from
+    it; the caller's global state is restored afterwards.
 
     Returns
     -------
     dict
-        ``success`` (mean over all episodes, in [0, 1]), ``task1`` ... ``task5`` (each task's),
-        ``steps_to_success`` (mean over the successful episodes; per task in
-        ``task<i>_steps``), ``episodes``, ``seconds``, ``seconds_per_step``, and with
-        ``record`` the first ``record`` trajectories of each task (``trajectories``: task ->
-        list of (positions, goal, success)).
+        ``success`` (mean over all episodes, in [0, 1]), ``steps_to_success`` (mean over the
+        successful episodes), ``episodes``, ``seconds``, ``seconds_per_step``. With task ids,
+        each task's success and steps (``task<i>``, ``task<i>_steps``); with task dicts, each
+        task's success in order (``per_task``) and, for tasks that carry a ``band``, the
+        success per band (``bands``, with ``band_tasks``: how many tasks each holds). With
+        ``record``, the first ``record`` trajectories of each task (``trajectories``: task id,
+        or position from 1 in the list -> list of (observations, goal, success)).
     """
     import gymnasium as gym
 
@@ -540,25 +565,28 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
         env = gym.make(env_name)
     except gym.error.Error as exc:
         raise ValueError(f"env_name {env_name!r} is not a registered environment: {exc}") from exc
-    _check_maze_env(env, env_name)
-    for t in tasks:
-        if not 1 <= t <= env.unwrapped.num_tasks:
-            raise ValueError(f"tasks must be in 1..{env.unwrapped.num_tasks}; got {t}")
+    try:
+        _check_goal_env(env, env_name)
+        runs, by_id = _task_list(tasks, env.unwrapped.num_tasks)
+    except ValueError:
+        env.close()
+        raise
     from tqdm.auto import tqdm
     state = np.random.get_state()
     np.random.seed(seed)
     out, trajectories, total_steps = {}, {}, 0
+    wins_of, steps_of = {}, {}
     t_start = time.perf_counter()
     try:
         first = True
-        bar = tqdm(total=len(tasks) * episodes_per_task, desc=f"goals {env_name}",
+        bar = tqdm(total=len(runs) * episodes_per_task, desc=f"goals {env_name}",
                    disable=not progress, leave=False)
-        for task in tasks:
+        for label, options, _ in runs:
             wins, steps_to = [], []
             for ep in range(episodes_per_task):
                 kw = dict(seed=seed) if first else {}
                 first = False
-                obs, info = env.reset(options=dict(task_id=task), **kw)
+                obs, info = env.reset(options=options, **kw)
                 if callable(getattr(policy, "reset", None)):  # a stateful policy's new episode
                     policy.reset()
                 goal = np.asarray(info["goal"], np.float64)
@@ -567,7 +595,7 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
                 while not done:
                     obs, _, term, trunc, info = env.step(act(obs, goal))
                     steps += 1
-                    if len(trajectories.get(task, ())) < record:
+                    if len(trajectories.get(label, ())) < record:
                         path.append(obs)
                     if info.get("success"):
                         success = True
@@ -576,22 +604,33 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
                 wins.append(success)
                 if success:
                     steps_to.append(steps)
-                if len(trajectories.setdefault(task, [])) < record:
-                    trajectories[task].append((np.asarray(path), goal, success))
+                if len(trajectories.setdefault(label, [])) < record:
+                    trajectories[label].append((np.asarray(path), goal, success))
                 bar.update(1)
-            out[f"task{task}"] = float(np.mean(wins))
-            out[f"task{task}_steps"] = float(np.mean(steps_to)) if steps_to else float("nan")
+            wins_of[label], steps_of[label] = wins, steps_to
         bar.close()
     finally:
         np.random.set_state(state)
         env.close()
     seconds = time.perf_counter() - t_start
-    succ = [out[f"task{t}"] for t in tasks]
-    all_steps = [out[f"task{t}_steps"] * out[f"task{t}"] * episodes_per_task for t in tasks
-                 if out[f"task{t}"] > 0]
-    n_succ = sum(out[f"task{t}"] * episodes_per_task for t in tasks)
-    out.update(success=float(np.mean(succ)), episodes=len(tasks) * episodes_per_task,
-               steps_to_success=float(sum(all_steps) / n_succ) if n_succ else float("nan"),
+    all_wins = [w for ws in wins_of.values() for w in ws]
+    all_steps = [s for ss in steps_of.values() for s in ss]
+    if by_id:
+        for label in wins_of:
+            out[f"task{label}"] = float(np.mean(wins_of[label]))
+            out[f"task{label}_steps"] = (float(np.mean(steps_of[label])) if steps_of[label]
+                                         else float("nan"))
+    else:
+        out["per_task"] = [float(np.mean(wins_of[label])) for label, _, _ in runs]
+        bands = {}
+        for (label, _, band) in runs:
+            if band is not None:
+                bands.setdefault(band, []).append(np.mean(wins_of[label]))
+        if bands:
+            out["bands"] = {b: float(np.mean(v)) for b, v in bands.items()}
+            out["band_tasks"] = {b: len(v) for b, v in bands.items()}
+    out.update(success=float(np.mean(all_wins)), episodes=len(all_wins),
+               steps_to_success=float(np.mean(all_steps)) if all_steps else float("nan"),
                seconds=seconds, seconds_per_step=seconds / max(1, total_steps))
     if record:
         out["trajectories"] = trajectories

@@ -39,7 +39,8 @@ from ._checks import check_choice, check_scalar, check_states
 from .data import Transitions
 
 __all__ = ["ENV_NAMES", "DATASET_TYPES", "STEP_SIZE", "CLEARANCE", "SNAP_TOLERANCE", "RECIPES",
-           "EPSILON", "N_NEIGHBORS", "MazeLayout", "maze_layout", "task_goals", "oracle_subgoal",
+           "EPSILON", "N_NEIGHBORS", "MazeLayout", "maze_layout", "task_goals", "validation_tasks",
+           "oracle_subgoal",
            "collect_dataset", "dataset_name", "recipe", "shortest_steps", "crosses_wall",
            "sample_free", "free_mask", "goal_check"]
 
@@ -222,6 +223,86 @@ def task_goals(env_name):
     """
     f = _env_facts(_check_env_name(env_name))
     return f["starts"].copy(), f["goals"].copy()
+
+
+#: Length bands of :func:`validation_tasks`: the BFS cell distances from 1 to the maze's
+#: longest are cut into this many bands of equal width, and the tasks are spread evenly over
+#: them, so that the long paths (few pairs) weigh as much as the short ones (many).
+VALIDATION_BANDS = 4
+
+
+def validation_tasks(env_name, n, seed=0):
+    """``n`` start/goal tasks for choosing settings, none of them an evaluation task.
+
+    Each task is a ``task_info`` dict as OGBench's maze takes it
+    (``env.reset(options=dict(task_info=task))``, which adds the same noise to the start and
+    the goal as at evaluation): a start cell and a goal cell, drawn among the free cells. The
+    BFS cell distances from 1 to the maze's longest are cut into :data:`VALIDATION_BANDS`
+    bands of equal width; the tasks are spread evenly over the bands (a band with fewer pairs
+    than its share gives all it has, the others the rest) and drawn uniformly inside each.
+    No task has the start and goal cells of one of the five evaluation tasks, in either
+    direction (a task may share one of their cells). Unreachable pairs (the teleport maze's
+    walled-in cell, teleporters ignored) are never drawn.
+
+    Parameters
+    ----------
+    env_name : str
+        One of :data:`ENV_NAMES`.
+    n : int >= 1
+        Number of tasks (at most the number of candidate pairs).
+    seed : int >= 0
+
+    Returns
+    -------
+    list of dict
+        ``task_name``, ``init_ij``, ``goal_ij`` (cells), ``init_xy``, ``goal_xy`` (their
+        centres), ``cells`` (the BFS distance between them, in cells) and ``band`` (its length
+        band, e.g. ``"1-4 cells"``; :func:`~tsdl_torch.evaluate_goals` reports success per
+        band), in the order of the bands, short to long.
+    """
+    _check_env_name(env_name)
+    check_scalar(n, "n", numbers.Integral, low=1)
+    check_scalar(seed, "seed", numbers.Integral, low=0)
+    lay = _layout(env_name)
+    bfs, _ = _cell_tables(env_name)
+    free = lay.free_cells
+    steps = bfs[free[:, 0], free[:, 1]][:, free[:, 0], free[:, 1]]  # (goal, start) cells
+    gi, si = np.nonzero(steps > 0)
+    cells = steps[gi, si]
+    starts, goals = (lay.xy_to_cell(xy) for xy in task_goals(env_name))
+    index = {tuple(c): k for k, c in enumerate(free.tolist())}
+    taken = set()
+    for a, b in zip(starts.tolist(), goals.tolist()):
+        taken |= {(index[tuple(a)], index[tuple(b)]), (index[tuple(b)], index[tuple(a)])}
+    keep = np.array([(s, g) not in taken for s, g in zip(si.tolist(), gi.tolist())], bool)
+    si, gi, cells = si[keep], gi[keep], cells[keep]
+    if n > len(cells):
+        raise ValueError(f"n must be at most {len(cells)} (the start/goal cell pairs of "
+                         f"{env_name} that are not evaluation tasks); got {n}")
+    longest = int(cells.max())
+    edges = np.linspace(0, longest, VALIDATION_BANDS + 1)
+    band = np.clip(np.searchsorted(edges, cells, side="left") - 1, 0, VALIDATION_BANDS - 1)
+    sizes = np.bincount(band, minlength=VALIDATION_BANDS)
+    share = np.zeros(VALIDATION_BANDS, np.int64)
+    while share.sum() < n:  # even shares; a band that runs out passes the rest on
+        open_ = np.flatnonzero(share < sizes)
+        per, extra = divmod(n - int(share.sum()), len(open_))
+        add = np.full(len(open_), per)
+        add[:extra] += 1
+        share[open_] = np.minimum(sizes[open_], share[open_] + add)
+    rng = np.random.default_rng(seed)
+    tasks = []
+    for b in range(VALIDATION_BANDS):
+        rows = np.flatnonzero(band == b)
+        lo, hi = int(edges[b]) + 1, int(edges[b + 1])
+        for r in rng.choice(rows, share[b], replace=False) if share[b] else ():
+            s, g = free[si[r]], free[gi[r]]
+            tasks.append(dict(task_name=f"validation_{len(tasks) + 1}",
+                              init_ij=(int(s[0]), int(s[1])), goal_ij=(int(g[0]), int(g[1])),
+                              init_xy=tuple(lay.cell_to_xy(s).tolist()),
+                              goal_xy=tuple(lay.cell_to_xy(g).tolist()),
+                              cells=int(cells[r]), band=f"{lo}-{hi} cells"))
+    return tasks
 
 
 def _cell_bfs(maze_map, source):
