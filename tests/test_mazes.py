@@ -352,3 +352,8 @@ def test_validation_tasks_bad_arguments_and_the_env_takes_them():
     _, info = env.reset(seed=0, options=dict(task_info=task))
     env.close()
     assert np.abs(np.asarray(info["goal"]) - task["goal_xy"]).max() <= 1.0  # with its noise
+
+
+def test_graph_settings():
+    assert mazes.graph_settings(GIANT) == dict(epsilon=mazes.EPSILON[GIANT],
+                                               n_neighbors=mazes.N_NEIGHBORS)

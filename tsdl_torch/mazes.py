@@ -39,7 +39,7 @@ from ._checks import check_choice, check_scalar, check_states
 from .data import Transitions
 
 __all__ = ["ENV_NAMES", "DATASET_TYPES", "STEP_SIZE", "CLEARANCE", "SNAP_TOLERANCE", "RECIPES",
-           "EPSILON", "N_NEIGHBORS", "MazeLayout", "maze_layout", "task_goals", "validation_tasks",
+           "EPSILON", "N_NEIGHBORS", "graph_settings", "MazeLayout", "maze_layout", "task_goals", "validation_tasks",
            "oracle_subgoal",
            "collect_dataset", "dataset_name", "recipe", "shortest_steps", "crosses_wall",
            "sample_free", "free_mask", "goal_check"]
@@ -863,6 +863,14 @@ EPSILON = {"pointmaze-medium-v0": 0.01, "pointmaze-large-v0": 0.01,
 #: The k-nearest neighbourhood added to the epsilon-ball (``TSDLGraph.build(n_neighbors=)``):
 #: without it, states along the walls, where the oracle's data is thin, have no edges into them.
 N_NEIGHBORS = 8
+
+
+def graph_settings(env_name):
+    """The recommended graph of a maze's datasets, as ``TSDLGraph.build``'s keywords:
+    ``T.TSDLGraph.build(batch, **mazes.graph_settings(env_name))`` (Algorithm 1 with the
+    maze's :data:`EPSILON` and the :data:`N_NEIGHBORS` rule; the build's own defaults stay the
+    thesis's)."""
+    return dict(epsilon=EPSILON[_check_env_name(env_name)], n_neighbors=N_NEIGHBORS)
 
 
 def dataset_name(env_name, dataset_type):
