@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numbers
 import time
+import warnings
 from collections import OrderedDict
 
 import numpy as np
@@ -30,16 +31,33 @@ from .distances import Distance
 RULES = ("successor", "progress", "closest")
 
 
+#: GoalReacher's settings by the kind of distance (``Distance.graph_search``): "graph" for a
+#: shortest-path search (the exact graph, a chain of waypoints), "learned" for the rest (a
+#: network, L2). A parameter left at "auto" takes its kind's value. Chosen on validation tasks
+#: (tsdl_torch.mazes.validation_tasks), never on the evaluation tasks: docs/goals.md.
+PRESETS = {
+    "graph": dict(rule="closest", horizon=20, k_max=1024, near_goal=None, escape_radius=None,
+                  min_move=None),
+    "learned": dict(rule="successor", horizon=50, k_max=None, near_goal=0.0, escape_radius=5.0,
+                    min_move=5.0),
+}
+_AUTO = "auto"
+_PARAMS_VERSION = 2  # 1: scale None searched raw states; escape_radius, min_move in its units
+
+
 @register("GoalReacher")
 class GoalReacher:
     """A goal-conditioned policy from a distance and the transitions it was learned from.
 
-    For the current state s and a goal g, the ``k`` dataset samples nearest to s in state space
-    (a KD-tree, for every distance: a query costs microseconds at a million samples) are
-    candidates; the policy copies the action ``a_j`` of the best-scored one (``rule``). A
-    continuous action is copied as it is. What a goal needs (the distance from every sample and
-    every later state to it: one search of the reversed graph, or one batched head call) is
-    computed once per goal and cached.
+    For the current state s and a goal g, the ``k`` dataset samples nearest to s (a KD-tree
+    over the samples in transition units, ``scale``) are candidates; the policy copies the
+    action ``a_j`` of the best-scored one (``rule``). A continuous action is copied as it is.
+    What a goal needs (the distance from every sample and every later state to it: one search
+    of the reversed graph, or one batched head call) is computed once per goal and cached.
+
+    ``GoalReacher(distance, transitions)`` is the policy of the results tables: every
+    parameter left at ``"auto"`` takes the value of :data:`PRESETS` for the distance's kind,
+    as the distance tells it (``distance.graph_search``).
 
     Parameters
     ----------
@@ -50,75 +68,86 @@ class GoalReacher:
         readers give them.
     k : int >= 1
         Candidate samples per step.
-    k_max : int >= k, optional
+    rule : {"successor", "progress", "closest"} or "auto"
+        See :data:`RULES`.
+    horizon : int >= 1 or "auto"
+        Score a candidate by the state this many transitions after it in its episode (its
+        successor for 1; the episode's last state where it ends sooner); "closest" by the
+        nearest of the states up to there.
+    k_max : int >= k, None or "auto"
         Widen the candidates (doubling k, up to ``k_max``) at a state where none of the ``k``
         nearest promises progress: where the best score is not at least ``min_progress *
         horizon`` below the nearest candidates' own distance to the goal. Dense clusters of
         samples that stand still (a data-collecting agent hovering at its goal) otherwise trap
-        the policy: every near candidate's future is where it is. Default ``k`` (off).
-    min_progress : float >= 0
-        The progress a step's best candidate must promise, in transitions per transition of
-        the horizon (``rule="progress"``: its score must be below ``-min_progress * horizon``).
-    near_goal : float >= 0, optional
+        the policy: every near candidate's future is where it is. None: ``k`` (off).
+    near_goal : float >= 0 or "auto"
         Where the nearest candidates are within this distance of the goal, score them by
         their successor alone (the baseline rule, never widened): a later state says little
         there, since the data's episodes pass the goal or stand where their own goal was.
-        Default ``horizon - 1`` (off for horizon 1).
-    rule : {"successor", "progress", "closest"}
-        See :data:`RULES`.
-    horizon : int >= 1
-        Score a candidate by the state this many transitions after it in its episode (its
-        successor for 1; the episode's last state where it ends sooner); "closest" by the
-        nearest of the states up to there.
-    scale : array (d,), optional
-        Divide states by this before the candidate search (default: as given).
+        None: ``horizon - 1``.
+    escape_radius : float > 0, None or "auto"
+        Leave a trap along a path the data took; in steps (the median length of a transition
+        in the search's units, ``step_``), so that it means the same in any state space.
+        Where no candidate promises progress (after any widening) and the goal is not near,
+        score the samples within this radius of the state (at most ``escape_samples`` of
+        them) by the state ``h`` transitions after each, for each ``h`` of
+        ``escape_horizons``. If the best promises progress (``min_progress * horizon`` below
+        the nearest candidates' distance to the goal), follow that sample's episode to that
+        state: each step copies the action of the candidate whose move, made from the agent's
+        state, lands nearest to the episode's state a few transitions ahead of the agent's
+        place on it; then act toward the goal again. A trap is a spot that every near
+        candidate's future scores no better than (the samples of an agent hovering about its
+        own goal, or a network's underestimate across a wall), or where the distance to the
+        goal fell by less than ``min_progress * horizon`` over the last ``horizon`` steps
+        (copied actions that a corner stops). A row whose search finds no path searches again
+        after ``horizon`` more steps. The policy is then stateful: each row of a batch keeps
+        its path until it ends, ``2 * h`` steps pass, its goal changes or :meth:`reset` is
+        called (``evaluate_goals`` calls it at each episode's start), or the agent has not
+        moved along it for 20 steps. Needs each episode's rows in order. None: off.
+    min_move : float >= 0, None or "auto"
+        Where no candidate promises progress (after any widening), the ``k`` nearest samples
+        whose episode moved at least this far over the next ``horizon`` transitions join the
+        candidates; in steps, as ``escape_radius``. A data-collecting agent that stands where
+        its own goal was leaves dense clusters of samples that go nowhere (OGBench's stitch
+        sets: about 60 % of the rows move under 5 steps' length in 50 steps); inside one, the
+        nearest candidates, however many, are all of them, while the samples that pass
+        through lie a little farther off. None: off.
+    min_progress : float >= 0
+        The progress a step's best candidate must promise, in transitions per transition of
+        the horizon (``rule="progress"``: its score must be below ``-min_progress * horizon``).
+    scale : "transitions", "std", None or array (d,)
+        Divide states by this before the candidate search. "transitions" (default): each
+        feature's mean absolute change per transition (its std where it never changes), so
+        that a feature that moves every step (a robot's arm) weighs less than one that moves
+        rarely (a cube, a button) and a candidate shares the agent's slow features; "std":
+        each feature's standard deviation; None: the states as given.
+    escape_horizons : sequence of int >= 1, optional
+        The look-aheads of an escape. Default ``(2 * horizon, 4 * horizon, 8 * horizon)``.
+    escape_samples : int >= 1
+        The most samples an escape scores (evenly spread over those within the radius).
     goal_check : callable, optional
         ``goal_check(goals)`` raises ``ValueError`` for goals that cannot be reached (for a
         maze, :func:`tsdl_torch.mazes.goal_check`); it is not saved with the policy.
     cache : int >= 1
         Goals whose precomputed distances are kept.
-    escape_radius : float > 0, optional
-        Leave a trap along a path the data took. Where no candidate promises progress (after
-        any widening) and the goal is not near, score the samples within this radius of the
-        state (in the candidate search's units; at most ``escape_samples`` of them) by the
-        state ``h`` transitions after each, for each ``h`` of ``escape_horizons``. If the best
-        promises progress (``min_progress * horizon`` below the nearest candidates' distance to
-        the goal), follow that sample's episode to that state: each step copies the action of the
-        candidate whose move, made from the agent's state, lands nearest to the episode's
-        state a few transitions ahead of the agent's place on it; then act toward the goal
-        again. A trap is a spot that every near candidate's future scores no better than: the
-        samples of a data-collecting agent hovering about its own goal, or a network's
-        underestimate across a wall; or an agent whose distance to the goal fell by less than
-        ``min_progress * horizon`` over its last ``horizon`` steps (copied actions that a
-        corner stops). A row whose search finds no such path searches again after
-        ``horizon`` more steps without progress. This makes the policy stateful: each
-        row of a batch keeps its path until it ends, ``2 * h`` steps pass, its goal changes or
-        :meth:`reset` is called (``evaluate_goals`` calls it at each episode's start), or the
-        agent has not moved along it for 20 steps. Needs
-        each episode's rows in order, as ``horizon > 1`` does. Default None (off).
-    escape_horizons : sequence of int >= 1, optional
-        The look-aheads of an escape. Default ``(2 * horizon, 4 * horizon, 8 * horizon)``.
-    escape_samples : int >= 1
-        The most samples an escape scores (evenly spread over those within the radius).
-    min_move : float >= 0, optional
-        Where no candidate promises progress (after any widening), the ``k`` nearest samples
-        whose episode moved at least this far (in the candidate search's units) over the next
-        ``horizon`` transitions join the candidates. A data-collecting agent that stands where
-        its own goal was leaves dense clusters of samples that go nowhere (OGBench's stitch
-        sets: about 60 % of the rows move under 1 unit in 50 steps); inside one, the nearest
-        candidates, however many, are all of them, while the samples that pass through lie a
-        little farther off. Default None (off).
 
     Attributes
     ----------
+    scale_ : array (d,)
+        The search's feature scale.
+    step_ : float
+        The median length of a moving transition in the search's units: the unit of
+        ``escape_radius`` and ``min_move``.
     goal_seconds_ : float
         Seconds spent preparing goals so far.
     """
 
-    def __init__(self, distance, transitions, k=16, rule="successor", horizon=1, scale=None,
-                 goal_check=None, cache=8, k_max=None, min_progress=0.25, near_goal=None,
-                 escape_radius=None, escape_horizons=None, escape_samples=1024,
-                 min_move=None):
+    PRESETS = PRESETS
+
+    def __init__(self, distance, transitions, k=16, rule=_AUTO, horizon=_AUTO, k_max=_AUTO,
+                 near_goal=_AUTO, escape_radius=_AUTO, min_move=_AUTO, min_progress=0.25,
+                 scale="transitions", escape_horizons=None, escape_samples=1024,
+                 goal_check=None, cache=8):
         if not isinstance(distance, Distance):
             raise ValueError(f"distance must be a tsdl_torch Distance; got "
                              f"{type(distance).__name__}")
@@ -126,6 +155,17 @@ class GoalReacher:
             raise ValueError(f"transitions must be a Transitions batch; got "
                              f"{type(transitions).__name__}")
         self.distance, self.transitions = distance, transitions
+        self.kind = "graph" if getattr(distance, "graph_search", False) else "learned"
+        preset = PRESETS[self.kind]
+
+        def given(name, value):
+            return preset[name] if isinstance(value, str) and value == _AUTO else value
+
+        min_move_arg = min_move
+        rule, horizon, k_max, near_goal, escape_radius, min_move = (
+            given(n, v) for n, v in (("rule", rule), ("horizon", horizon), ("k_max", k_max),
+                                     ("near_goal", near_goal),
+                                     ("escape_radius", escape_radius), ("min_move", min_move)))
         self.k = check_scalar(k, "k", numbers.Integral, low=1)
         self.k_max = self.k if k_max is None else check_scalar(k_max, "k_max",
                                                                numbers.Integral, low=self.k)
@@ -137,6 +177,7 @@ class GoalReacher:
         self.cache = check_scalar(cache, "cache", numbers.Integral, low=1)
         self.escape_radius = None if escape_radius is None else float(check_scalar(
             escape_radius, "escape_radius", numbers.Real, low=0, low_inclusive=False))
+        self._escape_horizons_arg = escape_horizons
         if escape_horizons is None:
             escape_horizons = (2 * self.horizon, 4 * self.horizon, 8 * self.horizon)
         if (isinstance(escape_horizons, (str, bytes)) or not np.iterable(escape_horizons)
@@ -149,11 +190,8 @@ class GoalReacher:
                                            low=1)
         self.min_move = None if min_move is None else float(check_scalar(
             min_move, "min_move", numbers.Real, low=0))
-        self.scale = None if scale is None else np.asarray(scale, np.float64)
-        if self.scale is not None and (self.scale.shape != (transitions.state_dim,)
-                                       or not np.all(self.scale > 0)):
-            raise ValueError(f"scale must hold {transitions.state_dim} positive numbers; got "
-                             f"{scale!r}")
+        self.scale = scale
+        self.scale_ = _search_scale(transitions, scale)
         if goal_check is not None and not callable(goal_check):
             raise ValueError(f"goal_check must be callable; got {type(goal_check).__name__}")
         self.goal_check = goal_check
@@ -161,25 +199,29 @@ class GoalReacher:
         tr = transitions
         # the distinct states whose distances to a goal the scores read: the samples and their
         # successors (the states `horizon` transitions on are successors too)
-        run_end = (_run_ends(tr) if self.horizon > 1 or escape_radius is not None
+        run_end = (_run_ends(tr) if self.horizon > 1 or self.escape_radius is not None
                    or self.min_move is not None else None)
         self._ahead = _later(tr, self.horizon, run_end)
         self.states_, inv = np.unique(np.concatenate([tr.observations, tr.next_observations]),
                                       axis=0, return_inverse=True)
         inv = inv.reshape(-1)
         self._obs_row, self._next_row = inv[:len(tr)], inv[len(tr):]
-        z = self._z = tr.observations if self.scale is None else tr.observations / self.scale
-        zn = tr.next_observations if self.scale is None else tr.next_observations / self.scale
+        z = self._z = tr.observations / self.scale_
+        zn = tr.next_observations / self.scale_
+        self.step_ = _median_step(tr, self.scale_)
         self.tree_ = cKDTree(z)
         self._moving = None  # the samples that move min_move over the horizon: their tree, rows
         if self.min_move is not None:
-            moved = np.sqrt(((zn[self._ahead] - z) ** 2).sum(1))
+            moved = np.sqrt(((zn[self._ahead] - z) ** 2).sum(1)) / self.step_
             rows = np.flatnonzero(moved >= self.min_move)
-            if not len(rows):
+            if not len(rows) and isinstance(min_move_arg, str):
+                self.min_move = None  # the preset's: data whose samples never move that far
+            elif not len(rows):
                 raise ValueError(f"min_move must leave some samples: none moves "
-                                 f"{self.min_move:g} over the horizon {self.horizon} (the "
-                                 f"most is {moved.max():g}); got min_move={min_move!r}")
-            self._moving = (cKDTree(z[rows]), rows)
+                                 f"{self.min_move:g} steps over the horizon {self.horizon} "
+                                 f"(the most is {moved.max():g}); got min_move={min_move!r}")
+            else:
+                self._moving = (cKDTree(z[rows]), rows)
         self._sources = None
         self._goals = OrderedDict()
         self.goal_seconds_ = 0.0
@@ -192,13 +234,41 @@ class GoalReacher:
             self._run = np.r_[0, np.cumsum(run_end[1:] != run_end[:-1])]
             self._z_next = zn
 
+    def variant(self, **changes):
+        """A GoalReacher on the same distance and transitions with some settings changed
+        (GoalReacher's parameters), sharing this one's prepared goals: the distances to a goal
+        do not depend on the settings, so comparing settings on the same goals costs one
+        search per goal. Returns the new policy."""
+        params = dict(k=self.k, rule=self.rule, horizon=self.horizon, k_max=self.k_max,
+                      near_goal=self.near_goal, escape_radius=self.escape_radius,
+                      min_move=self.min_move, min_progress=self.min_progress, scale=self.scale,
+                      escape_horizons=self._escape_horizons_arg,
+                      escape_samples=self.escape_samples, goal_check=self.goal_check,
+                      cache=self.cache)
+        if "horizon" in changes and "near_goal" not in changes and self.near_goal == \
+                self.horizon - 1:  # the default follows the horizon
+            params["near_goal"] = None
+        unknown = sorted(set(changes) - set(params))
+        if unknown:
+            raise ValueError(f"variant takes GoalReacher's settings ({sorted(params)}); got "
+                             f"{unknown}")
+        params.update(changes)
+        new = GoalReacher(self.distance, self.transitions, **params)
+        if self._sources is None:
+            self._sources = self.distance.sources(self.states_)
+        new._sources, new._goals = self._sources, self._goals  # the same states, the same rows
+        return new
+
     def __repr__(self):
         widen = f", k_max={self.k_max}" if self.k_max > self.k else ""
         escape = (f", escape_radius={self.escape_radius:g}"
                   if self.escape_radius is not None else "")
         move = f", min_move={self.min_move:g}" if self.min_move is not None else ""
+        scale = "" if isinstance(self.scale, str) and self.scale == "transitions" else (
+            f", scale={self.scale!r}" if self.scale is None or isinstance(self.scale, str)
+            else ", scale=<array>")
         return (f"GoalReacher({self.distance!r}, k={self.k}{widen}, rule={self.rule!r}, "
-                f"horizon={self.horizon}{escape}{move})")
+                f"horizon={self.horizon}, near_goal={self.near_goal:g}{escape}{move}{scale})")
 
     # -- goals ------------------------------------------------------------------------------
     def _check_goals(self, goals, name="goal"):
@@ -275,7 +345,7 @@ class GoalReacher:
         if len(G) != len(X):
             raise ValueError(f"goal must be one state or one per observation ({len(X)}); got "
                              f"{len(G)} goals")
-        z = X if self.scale is None else X / self.scale
+        z = X / self.scale_
         out = np.empty(len(X), np.int64)
         free = np.ones(len(X), bool)  # rows not on an escape's path
         if max(self._paths.keys() | self._waits.keys() | self._marks.keys(),
@@ -336,7 +406,7 @@ class GoalReacher:
         """Start an escape for row ``i`` (scaled state ``zi``, ``here`` from the goal by its
         nearest candidates) if one promises progress."""
         d = self._distances(g)
-        ball = np.sort(self.tree_.query_ball_point(zi, self.escape_radius))
+        ball = np.sort(self.tree_.query_ball_point(zi, self.escape_radius * self.step_))
         if len(ball):
             # an episode's first row within the radius: a hover cluster holds a few episodes
             # of many rows each, and the episodes that leave it would be drawn rarely (rows
@@ -457,7 +527,8 @@ class GoalReacher:
 
     def _payload(self):
         return dict(distance=object_payload(self.distance, "the GoalReacher's distance"),
-                    transitions=self.transitions._payload(), scale=tensors(self.scale),
+                    transitions=self.transitions._payload(), scale=tensors(self.scale_),
+                    params_version=_PARAMS_VERSION,
                     params=dict(k=self.k, rule=self.rule, horizon=self.horizon,
                                 cache=self.cache, k_max=self.k_max,
                                 min_progress=self.min_progress, near_goal=self.near_goal,
@@ -468,8 +539,57 @@ class GoalReacher:
     @classmethod
     def _from_payload(cls, data, device=None):
         tr = Transitions._from_payload(data["transitions"])
-        return cls(object_from_payload(data["distance"], device), tr,
-                   scale=arrays(data["scale"]), **data["params"])
+        params = dict(data["params"])
+        scale = arrays(data["scale"])
+        version = data.get("params_version", 1)
+        if version > _PARAMS_VERSION:
+            raise ValueError(f"GoalReacher parameters of version {version}, newer than this "
+                             f"tsdl_torch reads ({_PARAMS_VERSION}); upgrade tsdl_torch")
+        if version == 1:  # raw states unless a scale was given; radii in those units
+            scale = np.ones(tr.state_dim) if scale is None else scale
+            step = _median_step(tr, scale)
+            converted = [n for n in ("escape_radius", "min_move") if params.get(n) is not None]
+            for n in converted:
+                params[n] = params[n] / step
+            warnings.warn(f"GoalReacher file of parameter version 1: converted "
+                          f"{', '.join(converted) or 'nothing'} to steps of the data "
+                          f"({step:.4g} units a step); save it again to keep the new form",
+                          UserWarning, stacklevel=2)
+        removed = sorted(set(params) - _SAVED_PARAMS)
+        if removed:  # parameters an earlier version had and this one dropped
+            warnings.warn(f"GoalReacher file: dropping parameter(s) {removed}, which this "
+                          f"version no longer has", UserWarning, stacklevel=2)
+            params = {k: v for k, v in params.items() if k in _SAVED_PARAMS}
+        return cls(object_from_payload(data["distance"], device), tr, scale=scale, **params)
+
+
+_SAVED_PARAMS = {"k", "rule", "horizon", "cache", "k_max", "min_progress", "near_goal",
+                 "escape_radius", "escape_horizons", "escape_samples", "min_move"}
+
+
+def _search_scale(tr, scale):
+    """The candidate search's feature scale (see GoalReacher's ``scale``)."""
+    d = tr.state_dim
+    std = tr.observations.std(axis=0)
+    std = np.where(std > 0, std, 1.0)
+    if scale is None:
+        return np.ones(d)
+    if isinstance(scale, str):
+        check_choice(scale, "scale", ("transitions", "std"))
+        if scale == "std":
+            return std
+        change = np.abs(tr.next_observations - tr.observations).mean(axis=0)
+        return np.where(change > 0, change, std)
+    arr = np.asarray(scale, np.float64)
+    if arr.shape != (d,) or not np.all(np.isfinite(arr) & (arr > 0)):
+        raise ValueError(f"scale must be 'transitions', 'std', None or {d} positive numbers; "
+                         f"got {scale!r}")
+    return arr
+
+
+def _median_step(tr, scale):
+    moves = np.sqrt((((tr.next_observations - tr.observations) / scale) ** 2).sum(1))
+    return float(np.median(moves[moves > 0])) if (moves > 0).any() else 1.0
 
 
 def _run_ends(tr):
