@@ -156,12 +156,24 @@ def load_config(cls, path=None, overrides=()):
         # file may hold them, an override may not
         for key in cls.__dict__.get("shared_file_keys", ()):
             values.pop(key, None)
+    base = dict(values)
     for item in overrides:
         key, sep, raw = item.partition("=")
         if not sep:
             raise ValueError(f"override {item!r} must have the form key=value")
         values[key.strip()] = yaml.safe_load(raw) if raw.strip() else None
-    return make_config(cls, values)
+    cfg = make_config(cls, values)
+    if values != base:  # what the overrides changed from the file (or the defaults)
+        ref = make_config(cls, base)
+        cfg._changed = {k: getattr(cfg, k) for k in values
+                        if getattr(cfg, k) != getattr(ref, k)}
+    return cfg
+
+
+def changed(cfg):
+    """The keys of ``cfg`` that command-line overrides changed from its file (or the
+    defaults), with their values: what makes a run a variant of the config's own."""
+    return dict(getattr(cfg, "_changed", {}))
 
 
 def config_dict(cfg):

@@ -104,6 +104,55 @@ def dataset_files(cfg):
     return name, root / f"{stem}.npz", root / f"{stem}-val.npz", root / stem
 
 
+#: Keys that change no figure of a run: a run that changes only these, or the seeds (whose rows
+#: and files are their own), writes into ``results_root`` as the config's own run does.
+NEUTRAL_KEYS = frozenset({"threads", "device", "progress", "stages", "distances", "record",
+                          "run_root", "run_name", "data_dir", "results_root", "chunk_episodes",
+                          "checkpoint_every", "seed", "goal_seed"})
+#: Keys that the dataset's file name carries (dataset_files): not repeated in a run's tag.
+DATASET_KEYS = frozenset({"n_episodes", "episode_steps", "noise"})
+
+
+def variant_of(cfg, keys=None):
+    """The figure-changing keys that the command line changed from the config's file (all of
+    them, or those among ``keys``): a non-empty answer makes the run a variant."""
+    from ..config import changed
+    return {k: v for k, v in sorted(changed(cfg).items())
+            if k not in NEUTRAL_KEYS and (keys is None or k in keys)}
+
+
+def tag(changes):
+    """A run folder's suffix for ``changes``: ``__key=value,...``, or a hash when long."""
+    if not changes:
+        return ""
+    text = ",".join(f"{k}={v}" for k, v in changes.items())
+    text = "".join(c if c.isalnum() or c in "=,.-_" else "-" for c in text)
+    if len(text) > 60:
+        import hashlib
+        text = "variant-" + hashlib.sha1(text.encode()).hexdigest()[:10]
+    return "__" + text
+
+
+def run_folder(cfg):
+    """The maze job's run folder for ``cfg``: ``<run_root>/<dataset file stem>__mazes__<seed>``,
+    with the tag of the graph, network and evaluation keys the command line changed (the
+    dataset's own changes are in its stem), or ``run_name``."""
+    from .config import MazeJobConfig
+    if cfg.run_name is not None:
+        return Path(cfg.run_root) / cfg.run_name
+    import dataclasses
+    keys = {f.name for f in dataclasses.fields(MazeJobConfig)} - DATASET_KEYS
+    stem = dataset_files(cfg)[3].name
+    return Path(cfg.run_root) / f"{stem}__mazes__{cfg.seed}{tag(variant_of(cfg, keys))}"
+
+
+def results_dir(cfg, run_dir):
+    """Where a run writes its result files: ``results_root`` for the config's own run (or one
+    that changes only neutral keys and seeds); ``<run_dir>/results`` for a variant, so that a
+    trial never replaces a committed figure."""
+    return Path(run_dir) / "results" if variant_of(cfg) else Path(cfg.results_root)
+
+
 def make_dataset(cfg, progress=False):
     """The dataset of ``cfg`` in OGBench's layout, made (or finished) in chunks of
     ``cfg.chunk_episodes`` episodes; returns the path of the training file."""
@@ -340,8 +389,8 @@ def run_mazes(cfg: MazeJobConfig):
     from .. import mazes
     set_threads(cfg.threads)
     name = mazes.dataset_name(cfg.env, cfg.dataset_type)
-    if cfg.run_name is None:  # a fixed name: running the job again resumes it
-        cfg.run_name = f"{name}__mazes__{cfg.seed}"
+    folder = run_folder(cfg)  # a fixed name: running the job again resumes it
+    cfg.run_name, cfg.run_root = folder.name, str(folder.parent)
     run = Run(cfg, name, "mazes")
     earlier = run.dir / "metrics.json"
     if earlier.exists():  # a resumed run keeps the records of the stages it reuses
@@ -385,8 +434,11 @@ def run_mazes(cfg: MazeJobConfig):
         scales = {k: v["scale"] for k, v in m["full"]["dataset"]["all"].items()}
         fig = field_figure(cfg, {k: distances[k] for k in ("exact", "neural")
                                  if k in distances}, scales)
-        results = Path(cfg.results_root)
+        results = results_dir(cfg, run.dir)
         results.mkdir(parents=True, exist_ok=True)
+        if results != Path(cfg.results_root):
+            print(f"a variant of the config ({variant_of(cfg)}): its results go to {results}, "
+                  f"not {cfg.results_root}", flush=True)
         stem = name if cfg.seed == 0 else f"{name}-seed{cfg.seed}"
         fig.savefig(results / f"{stem}_field.png", dpi=90)
         run.writer.add_figure("distance_field", fig, 0)
