@@ -1,100 +1,190 @@
-"""Benchmark: GoalReacher's rules against each other on OGBench's PointMaze tasks.
+"""Benchmark: GoalReacher's settings against each other, on validation or evaluation tasks.
 
     python bench/goal_variants.py --config configs/pointmaze_medium_navigate.yaml
-        [--distance exact] [--episodes 10] [--variants successor:16:1 progress:64:1 ...]
+        [--distance exact] [--tasks validation] [--n-tasks 50] [--episodes 1]
+        [--variants default horizon=1 "rule=successor,k_max=null" ...] [--seeds 0 1 2]
 
-Each variant is ``rule:k:horizon[:k_max[:near_goal[:escape_radius[:min_move]]]]``
-(GoalReacher's parameters: widen the candidates up to ``k_max`` where none promises progress;
-within ``near_goal`` of the goal score by the successor alone, default ``horizon - 1``; escape
-a trap along the data's episodes within ``escape_radius``, default off; where none promises
-progress, the nearest samples that move at least ``min_move`` over the horizon join the
-candidates, default off). An empty field keeps its default: ``successor:16:50:16:0::1.0``
-sets k_max, near_goal and min_move. The distance is the one
+The policy of each variant is ``GoalReacher(distance, transitions, **changes)``: ``default``
+changes nothing (the library's defaults for the distance's kind, ``GoalReacher.PRESETS``),
+and ``key=value[,key=value]`` sets GoalReacher's parameters (values read as YAML: ``null``
+turns a knob off). Without ``--variants`` the script runs the ablation of the distance's
+preset: the defaults, then each of its heuristics off (or, where the preset leaves it off,
+on), one at a time, and the other kind's preset. The distance is the one
 ``python -m train.mazes`` saved for the config (``exact``: graph.pt, ``neural``: model.pt;
-``l2``: plain L2). For each variant: the success over the five tasks (``--episodes`` a task,
-the same episodes for every variant), each task's, the mean steps to success, and the
-milliseconds a step.
+``l2``: plain L2); ``waypoints=N`` chains the neural or L2 distance through N waypoints as
+the goal job does.
 
-The override ``waypoints=N`` chains the neural or L2 distance through N waypoints drawn from
-the dataset (``tsdl_torch.WaypointDistance``, ``waypoint_k`` hops a state), as the goal job
-does with it.
-
-``--walk STEP`` (the teleport maze): drop the transitions that move farther than STEP (the
-teleports' random jumps) and act on the exact graph rebuilt without them, so that the policy
-walks instead of betting on where a teleporter throws it.
+``--tasks validation`` (the default) runs ``--n-tasks`` tasks of
+``tsdl_torch.mazes.validation_tasks`` (seed ``--task-seed``), on which settings are chosen;
+``--tasks evaluation`` OGBench's five evaluation tasks, which only report a chosen setting.
+Every variant runs the same episodes (``--seeds``: evaluation seeds; several estimate the noise
+between reruns). Each row goes to ``results/pointmaze/ablation.csv`` (replacing an earlier row
+of the same key) and is printed: success, per length band (validation) or task (evaluation),
+steps to success and milliseconds a step. ``--report`` writes ``results/pointmaze/ablation.md``
+from the CSV.
 """
 import argparse
+import csv
 import time
+from pathlib import Path
+
+import numpy as np
+import yaml
 
 import tsdl_torch as T
+from tsdl_torch import mazes
 from tsdl_torch.config import load_config
 from tsdl_torch.jobs.config import GoalJobConfig
 from tsdl_torch.jobs.goals import policies
-from tsdl_torch.jobs.mazes import dataset_files
+from tsdl_torch.jobs.mazes import dataset_files, run_folder
+
+KEY = ("dataset", "seed", "distance", "variant", "tasks", "n_tasks", "task_seed", "episodes",
+       "goal_seed")
+COLUMNS = KEY + ("success", "detail", "steps_to_success", "ms_per_step", "seconds")
+#: (parameter, its "off" value) of each heuristic, as the ablation turns it off or on
+KNOBS = {"rule": "successor", "horizon": 1, "k_max": None, "near_goal": 0.0,
+         "escape_radius": None, "min_move": None, "min_progress": 0.0}
+
+
+def _yaml(value):
+    return yaml.safe_dump(value).splitlines()[0]
+
+
+def ablation(kind):
+    """The default variant list of a preset: the defaults, each heuristic toggled, and the
+    other kind's preset."""
+    preset = T.GoalReacher.PRESETS[kind]
+    other = T.GoalReacher.PRESETS[next(k for k in T.GoalReacher.PRESETS if k != kind)]
+    on_values = {"rule": "closest", "k_max": 1024, "escape_radius": 5.0, "min_move": 5.0}
+    out = ["default"]
+    for name, off in KNOBS.items():
+        if name == "min_progress":
+            out.append("min_progress=0")
+        elif preset[name] != off:
+            out.append(f"{name}={_yaml(off)}")
+        else:  # off in the preset: on, at the other preset's value (or a typical one)
+            on = other[name] if other[name] != off else on_values.get(name)
+            if on is not None or name == "near_goal":
+                out.append(f"{name}={_yaml(on)}")
+    out.append(",".join(f"{k}={_yaml(v)}" for k, v in other.items()))
+    return out
+
+
+def parse_variant(text):
+    if text == "default":
+        return {}
+    changes = {}
+    for item in text.split(","):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"a variant is 'default' or key=value[,key=value]; got {text!r}")
+        changes[key.strip()] = yaml.safe_load(value)
+    return changes
+
+
+def write_rows(path, rows):
+    old = []
+    if path.exists():
+        with open(path, newline="") as fh:
+            old = list(csv.DictReader(fh))
+    new = {tuple(str(r[k]) for k in KEY) for r in rows}
+    kept = [r for r in old if tuple(r[k] for k in KEY) not in new]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=COLUMNS, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(kept + rows)
+
+
+def report(path):
+    """ablation.md: per dataset, distance and task set, each variant's mean success over the
+    goal seeds that ran, and its difference from the default's."""
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    groups = {}
+    for r in rows:
+        groups.setdefault((r["tasks"], r["distance"], r["dataset"], r["seed"]), {}).setdefault(
+            r["variant"], []).append(float(r["success"]))
+    out = ["# GoalReacher's heuristics, one at a time", "",
+           f"Written by `python bench/goal_variants.py --report` from `{path.name}`: success "
+           "(%) of each variant, mean over the evaluation seeds that ran (their number), and "
+           "its difference from the default (points). The spread of the default over seeds "
+           "(max - min) is the noise between reruns.", ""]
+    for (tasks, dist, dataset, seed), vs in sorted(groups.items()):
+        base = np.mean(vs.get("default", [np.nan]))
+        spread = np.ptp(vs["default"]) if len(vs.get("default", [])) > 1 else float("nan")
+        out += [f"## {dataset} (data seed {seed}), {dist}, {tasks} tasks", "",
+                f"default: {100 * base:.1f} (spread over {len(vs.get('default', []))} seeds "
+                f"{100 * spread:.1f})", "", "| variant | success | - default |", "|---|---|---|"]
+        for v, s in sorted(vs.items(), key=lambda kv: kv[0] != "default"):
+            out.append(f"| {v} | {100 * np.mean(s):.1f} ({len(s)}) | "
+                       f"{100 * (np.mean(s) - base):+.1f} |")
+        out.append("")
+    md = path.with_suffix(".md")
+    md.write_text("\n".join(out))
+    return md
 
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    p.add_argument("--config", required=True, help="a PointMaze config (train.mazes ran on it)")
+    p.add_argument("--config", help="a PointMaze config (train.mazes ran on it)")
     p.add_argument("--distance", default="exact", choices=("exact", "neural", "l2"))
-    p.add_argument("--episodes", type=int, default=10, help="episodes per task")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--variants", nargs="+", default=[
-        "successor:16:1", "progress:16:1", "successor:64:1", "progress:64:1",
-        "successor:16:5", "progress:64:5"], help="rule:k:horizon")
-    p.add_argument("--walk", type=float, metavar="STEP",
-                   help="drop transitions longer than STEP and rebuild the exact graph")
+    p.add_argument("--tasks", default="validation", choices=("validation", "evaluation"))
+    p.add_argument("--n-tasks", type=int, default=50, help="validation tasks")
+    p.add_argument("--task-seed", type=int, default=0, help="seed of the validation tasks")
+    p.add_argument("--episodes", type=int, default=1, help="episodes per task")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], help="evaluation seeds")
+    p.add_argument("--variants", nargs="+", help="default, or key=value[,key=value]")
+    p.add_argument("--results", default="results/pointmaze/ablation.csv")
+    p.add_argument("--report", action="store_true", help="write ablation.md from the CSV")
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
     a = p.parse_args()
-    # argparse hands overrides written after --variants to --variants: give them back
-    a.overrides += [v for v in a.variants if "=" in v]
-    a.variants = [v for v in a.variants if "=" not in v]
+    path = Path(a.results)
+    if a.report:
+        print(report(path))
+        return
+    if a.variants:  # argparse hands overrides written after --variants to --variants
+        known = set(T.GoalReacher.PRESETS["graph"]) | set(KNOBS) | {
+            "k", "scale", "escape_horizons", "escape_samples"}
+        a.overrides += [v for v in a.variants if "=" in v and v.split("=")[0] not in known]
+        a.variants = [v for v in a.variants if v not in a.overrides]
     cfg = load_config(GoalJobConfig, a.config, a.overrides)
     T.set_threads(cfg.threads)
     _, train, _, _ = dataset_files(cfg)
     tr = T.Transitions.from_ogbench(train)
-    from pathlib import Path
-    from tsdl_torch import mazes
-    run = Path(cfg.run_root) / (cfg.run_name or
-                                f"{mazes.dataset_name(cfg.env, cfg.dataset_type)}__mazes__"
-                                f"{cfg.seed}")
     cfg.distances = [a.distance]
-    if a.walk is not None:
-        import numpy as np
-        from tsdl_torch.jobs.mazes import neighbourhood
-        step = np.abs(tr.next_observations - tr.observations).max(1)
-        print(f"--walk {a.walk}: dropped {int((step > a.walk).sum())} of {len(tr)} transitions")
-        tr = tr.subset(step <= a.walk)
-        eps, k = neighbourhood(cfg)
-        base = T.GoalReacher(T.GraphDistance(T.TSDLGraph.build(tr, eps, n_neighbors=k)), tr,
-                             goal_check=mazes.goal_check(cfg.env))
-        a.distance = f"exact, walking (steps <= {a.walk})"
+    base = policies(cfg, tr, run_folder(cfg))[a.distance]
+    variants = a.variants or ablation(base.kind)
+    if a.tasks == "validation":
+        tasks = mazes.validation_tasks(cfg.env, a.n_tasks, seed=a.task_seed)
     else:
-        base = policies(cfg, tr, run)[a.distance]
-    way = (f", chained through {len(base.distance.waypoints_)} waypoints"
-           if isinstance(base.distance, T.WaypointDistance) else "")
-    print(f"{train.name}, {a.distance} distance{way}, {a.episodes} episodes a task")
-    print(f"{'rule':>10} {'k':>4} {'horizon':>7} {'k_max':>6} {'near':>5} {'escape':>6} "
-          f"{'move':>5} {'success':>8}   "
-          f"tasks 1-5            {'steps':>6} {'ms/step':>8}")
-    for v in a.variants:
-        rule, k, horizon, *more = v.split(":")
-        more = [None if m == "" else m for m in more] + [None] * 4
-        policy = T.GoalReacher(base.distance, tr, k=int(k), rule=rule, horizon=int(horizon),
-                               k_max=None if more[0] is None else int(more[0]),
-                               near_goal=None if more[1] is None else float(more[1]),
-                               escape_radius=None if more[2] is None else float(more[2]),
-                               min_move=None if more[3] is None else float(more[3]),
-                               goal_check=base.goal_check)
-        t0 = time.perf_counter()
-        r = T.evaluate_goals(policy, cfg.env, a.episodes, a.seed)
-        tasks = " ".join(f"{r[f'task{i}']:.2f}" for i in range(1, 6))
-        escape = f"{policy.escape_radius:g}" if policy.escape_radius else "-"
-        print(f"{rule:>10} {k:>4} {horizon:>7} {policy.k_max:>6} {policy.near_goal:>5g} "
-              f"{escape:>6} {policy.min_move or 0:>5g} "
-              f"{r['success']:>8.3f}   {tasks}   "
-              f"{r['steps_to_success']:>6.0f} {1000 * r['seconds_per_step']:>8.2f}"
-              f"   ({time.perf_counter() - t0:.0f} s)", flush=True)
+        tasks = (1, 2, 3, 4, 5)
+    name = mazes.dataset_name(cfg.env, cfg.dataset_type)
+    dist = a.distance + (f"+{len(base.distance.waypoints_)}wp"
+                         if isinstance(base.distance, T.WaypointDistance) else "")
+    print(f"{train.name}, {dist} ({base.kind} preset), {a.tasks} tasks "
+          f"({len(tasks)} x {a.episodes} episodes), seeds {a.seeds}", flush=True)
+    # every variant shares the default's prepared goals: one search per goal in all
+    base = base.variant(cache=len(tasks) * len(a.seeds) + 1)
+    for v in variants:
+        policy = base.variant(**parse_variant(v))
+        for seed in a.seeds:
+            t0 = time.perf_counter()
+            r = T.evaluate_goals(policy, cfg.env, a.episodes, seed, tasks=tasks)
+            if a.tasks == "validation":
+                detail = " ".join(f"{b}: {100 * s:.0f}" for b, s in r["bands"].items())
+            else:
+                detail = " ".join(f"{100 * r[f'task{i}']:.0f}" for i in tasks)
+            row = dict(dataset=name, seed=cfg.seed, distance=dist, variant=v, tasks=a.tasks,
+                       n_tasks=len(tasks), task_seed=a.task_seed if a.tasks == "validation"
+                       else "", episodes=a.episodes, goal_seed=seed, success=r["success"],
+                       detail=detail, steps_to_success=r["steps_to_success"],
+                       ms_per_step=1000 * r["seconds_per_step"],
+                       seconds=time.perf_counter() - t0)
+            write_rows(path, [row])
+            print(f"{v:<60} seed {seed}: {100 * r['success']:5.1f}  ({detail})  "
+                  f"{r['steps_to_success']:.0f} steps, {row['ms_per_step']:.2f} ms a step, "
+                  f"{row['seconds']:.0f} s", flush=True)
 
 
 if __name__ == "__main__":

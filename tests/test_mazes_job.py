@@ -1,24 +1,38 @@
 """The PointMaze job end to end on a tiny dataset: stages, resumption, outputs."""
+import csv
 import json
 
 import numpy as np
 import pytest
+import yaml
 
 import tsdl_torch as T
 from train import mazes as job
 
-TINY = ["env=pointmaze-medium-v0", "dataset_type=navigate", "n_episodes=6",
-        "episode_steps=120", "chunk_episodes=4", "epsilon=0.1", "steps=30", "eval_every=15",
-        "time_limit=60", "subsample_time_limit=30", "subsample=0.5", "pair_sources=4",
-        "pair_targets=40", "latent_dim=16", "hidden=16", "local_pairs=64",
-        "candidate_pairs=64", "global_sources=4", "global_dests=32", "source_pool=8",
-        "eval_sources=5", "eval_dests=16", "threads=1", "progress=false"]
+TINY = dict(env="pointmaze-medium-v0", dataset_type="navigate", n_episodes=6, episode_steps=120,
+            chunk_episodes=4, epsilon=0.1, steps=30, eval_every=15, time_limit=60,
+            subsample_time_limit=30, subsample=0.5, pair_sources=4, pair_targets=40,
+            latent_dim=16, hidden=16, local_pairs=64, candidate_pairs=64, global_sources=4,
+            global_dests=32, source_pool=8, eval_sources=5, eval_dests=16, threads=1,
+            progress=False, validation_tasks=4)
+
+
+def tiny(tmp_path, **more):
+    """The command line of a tiny config of the jobs' own (its file, not overrides)."""
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump({**TINY, **more}))
+    return ["--config", str(path), f"run_root={tmp_path / 'runs'}",
+            f"results_root={tmp_path / 'results'}"]
+
+
+def rows_of(path):
+    return list(csv.DictReader(open(path)))
 
 
 @pytest.mark.slow  # collects, builds, fits two networks and evaluates
 def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
-    args = TINY + [f"run_root={tmp_path / 'runs'}", f"results_root={tmp_path / 'results'}"]
+    args = tiny(tmp_path)
     assert job.main(args + ["stages=[data]"]) == 0
     name = "pointmaze-medium-navigate-v0"
     data = tmp_path / "data"
@@ -64,37 +78,40 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert m3["stages"]["graph"] == m["stages"]["graph"]  # reused: the earlier record stays
     assert m3["stages"]["neural"] == m["stages"]["neural"] and m3["neural"] == m["neural"]
 
-    # the goal job reuses them: nothing refitted, one row per distance
+    # the goal job reuses them: nothing refitted; per distance a validation and an
+    # evaluation row of the library's default policy
     from train import goals
     assert goals.main(args + ["episodes_per_task=1", "record=1"]) == 0
     assert ((run / "model.pt").stat().st_mtime_ns, (run / "graph.pt").stat().st_mtime_ns) == before
-    import csv
-    rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
-    assert [r["distance"] for r in rows] == ["exact", "neural"]
+    rows = rows_of(tmp_path / "results" / "goals.csv")
+    assert [(r["distance"], r["tasks"], r["n_tasks"]) for r in rows] == [
+        ("exact", "validation", "4"), ("exact", "evaluation", "5"),
+        ("neural", "validation", "4"), ("neural", "evaluation", "5")]
     assert all(0 <= float(r["success"]) <= 1 for r in rows)
+    assert {r["policy"] for r in rows} == {"reacher"}
+    assert rows[0]["settings"].startswith("closest k16 kmax1024 h20")  # the graph preset
+    assert rows[2]["settings"].startswith("successor k16 kmax16 h50")  # the learned one
+    assert "cells:" in rows[0]["detail"] and len(rows[1]["detail"].split()) == 5
     assert all((tmp_path / "results" / f"{name}_{d}_goals.png").exists()
                for d in ("exact", "neural"))
-    assert json.loads((run / "goals" / "goals.json").read_text()).keys() == {"exact", "neural"}
+    out = json.loads((run / "goals" / "goals.json").read_text())
+    assert out.keys() == {"exact", "neural"} and out["exact"].keys() == {"validation",
+                                                                          "evaluation"}
     assert goals.main(args + ["episodes_per_task=1", "record=0"]) == 0  # rows replaced
-    assert len(list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))) == 2
-    assert goals.main(args + ["episodes_per_task=1", "record=0", "goal_k_max=16",
-                              "distances=[exact]"]) == 0  # another policy: a row of its own
-    rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
-    assert [(r["distance"], r["k_max"]) for r in rows] == [
-        ("exact", "1024"), ("neural", "16"), ("exact", "16")]
-    assert goals.main(args + ["episodes_per_task=1", "record=1", "waypoints=40",
-                              "distances=[neural]"]) == 0  # the network through waypoints
-    rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
-    assert (tmp_path / "results" / f"{name}_neural_waypoints_goals.png").exists()
-    assert [(r["distance"], r["waypoints"]) for r in rows] == [
-        ("exact", "0"), ("neural", "0"), ("exact", "0"), ("neural", "40")]
-    assert (rows[-1]["rule"], rows[-1]["horizon"]) == ("closest", "20")  # the exact's policy
-    assert goals.main(args + ["episodes_per_task=1", "record=0", "neural_min_move=0.5",
-                              "distances=[neural]"]) == 0  # moving samples join: a new row
-    rows = list(csv.DictReader(open(tmp_path / "results" / "goals.csv")))
-    assert [(r["distance"], r["min_move"]) for r in rows] == [
-        ("exact", "0.0"), ("neural", "1.0"), ("exact", "0.0"), ("neural", "0.0"),
-        ("neural", "0.5")]  # the network's default 1.0; the chained one acts as the exact
+    assert len(rows_of(tmp_path / "results" / "goals.csv")) == 4
+    # another seed is the config's own run: rows of their own in results/
+    assert goals.main(args + ["episodes_per_task=1", "record=0", "goal_seed=1",
+                              "distances=[exact]"]) == 0
+    assert len(rows_of(tmp_path / "results" / "goals.csv")) == 6
+    # a variant (another size) writes only into its own run folder, and says where
+    assert goals.main(args + ["episodes_per_task=2", "record=0", "waypoints=40",
+                              "distances=[neural]"]) == 0
+    assert len(rows_of(tmp_path / "results" / "goals.csv")) == 6  # untouched
+    trial = run / "goals__episodes_per_task=2,waypoints=40"
+    rows = rows_of(trial / "results" / "goals.csv")
+    assert [(r["distance"], r["tasks"]) for r in rows] == [
+        ("neural + 40 waypoints", "validation"), ("neural + 40 waypoints", "evaluation")]
+    assert rows[0]["settings"].startswith("closest")  # a chain is a graph search
     # the reports of both jobs, from their result files (another dataset seed's too)
     (tmp_path / "results" / f"{name}-seed2.json").write_text(
         (tmp_path / "results" / f"{name}.json").read_text())
@@ -103,19 +120,36 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert f"| {name} | novel |" in distances and "## Cost" in distances
     assert f"| {name}-seed2 | novel |" in distances
     report = (tmp_path / "results" / "goals.md").read_text()
-    assert f"| {name} | exact (closest, 16, 1024, 20, 19) |" in report and "| 82 |" in report
-    assert (f"| {name} | neural, escapes within 1, moving samples (1) (successor, 16, 16, 50, "
-            f"0) |") in report
-    assert f"| {name} | neural + 40 waypoints (closest, 16, 1024, 20, 19) |" in report
-    assert (f"| {name} | neural, escapes within 1, moving samples (0.5) (successor, 16, 16, "
-            f"50, 0) |") in report
+    line = next(x for x in report.splitlines() if x.startswith(f"| {name} | exact |"))
+    assert "(1) |" in line and "(2) |" in line and "| 82 |" in line  # 1 validation, 2 seeds
+
+
+def test_a_variant_of_the_config_never_replaces_its_figures(tmp_path, monkeypatch):
+    monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
+    args = tiny(tmp_path) + ["stages=[data,graph]"]
+    assert job.main(args) == 0
+    name = "pointmaze-medium-navigate-v0"
+    base = tmp_path / "runs" / f"{name}__mazes__0"
+    # another size: its own dataset file and run folder
+    assert job.main(args + ["n_episodes=4"]) == 0
+    small = tmp_path / "data" / f"{name}-4x120.npz"
+    assert small.exists() and T.Transitions.from_ogbench(small).n_episodes == 4
+    assert (tmp_path / "runs" / f"{name}-4x120__mazes__0" / "graph.pt").exists()
+    # another graph: the same dataset, a run folder of its own
+    assert job.main(args + ["epsilon=0.2"]) == 0
+    other = tmp_path / "runs" / f"{name}__mazes__0__epsilon=0.2"
+    assert T.load(other / "graph.pt").graph.params["epsilon"] == 0.2
+    assert T.load(base / "graph.pt").graph.params["epsilon"] == 0.1
+    # threads and seeds are no variant: the seed's own folder
+    assert job.main(args + ["threads=2", "seed=1"]) == 0
+    assert (tmp_path / "runs" / f"{name}-seed1__mazes__1" / "graph.pt").exists()
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):
     from train import goals
     monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
     with pytest.raises(ValueError, match="run python -m train.mazes with the same config"):
-        goals.main(TINY + [f"run_root={tmp_path / 'runs'}"])
+        goals.main(tiny(tmp_path))
 
 
 def test_maze_job_rejects_unknown_mazes(capsys):
@@ -126,7 +160,7 @@ def test_maze_job_rejects_unknown_mazes(capsys):
 
 def test_maze_job_refuses_a_graph_built_with_another_epsilon(tmp_path, monkeypatch):
     monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
-    args = TINY + [f"run_root={tmp_path / 'runs'}", "stages=[data,graph]"]
+    args = tiny(tmp_path) + ["stages=[data,graph]", "run_name=fixed"]
     assert job.main(args) == 0
     assert job.main(args) == 0  # the same neighbourhood: reused
     with pytest.raises(ValueError, match=r"built with epsilon=0\.1, n_neighbors=8, but the "
@@ -138,9 +172,9 @@ def test_maze_job_refuses_a_graph_built_with_another_epsilon(tmp_path, monkeypat
 
 def test_maze_job_refuses_a_network_fitted_with_other_model_options(tmp_path, monkeypatch):
     monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
-    args = TINY + [f"run_root={tmp_path / 'runs'}"]
+    args = tiny(tmp_path) + ["run_name=fixed"]
     assert job.main(args + ["stages=[data,graph]"]) == 0
-    run = tmp_path / "runs" / "pointmaze-medium-navigate-v0__mazes__0"
+    run = tmp_path / "runs" / "fixed"
     T.QuasimetricDistance(2, latent_dim=16, hidden=16).save(run / "model.pt")
     saved = (run / "model.pt").read_bytes()
     assert job.main(args + ["stages=[data,graph,neural]"]) == 0  # the same options: reused
@@ -159,14 +193,14 @@ def test_a_killed_maze_job_keeps_the_records_of_its_finished_stages(tmp_path, mo
 
     monkeypatch.setattr(impl, "network_of", killed)
     with pytest.raises(KeyboardInterrupt):
-        job.main(TINY + [f"run_root={tmp_path / 'runs'}", "stages=[data,graph,neural]"])
+        job.main(tiny(tmp_path) + ["stages=[data,graph,neural]"])
     run = tmp_path / "runs" / "pointmaze-medium-navigate-v0__mazes__0"
     m = json.loads((run / "metrics.json").read_text())
     assert set(m["stages"]) == {"data", "graph"} and m["stages"]["graph"]["seconds"] > 0
     assert m["graph"]["nodes"] > 0 and m["graph"]["epsilon"] == 0.1
     # a run that reuses the graph without those records describes it from the file
     (run / "metrics.json").unlink()
-    assert job.main(TINY + [f"run_root={tmp_path / 'runs'}", "stages=[data,graph]"]) == 0
+    assert job.main(tiny(tmp_path) + ["stages=[data,graph]"]) == 0
     again = json.loads((run / "metrics.json").read_text())["graph"]
     assert again == m["graph"]
 
@@ -175,11 +209,11 @@ def test_a_maze_config_may_hold_the_goal_jobs_keys(tmp_path):
     from tsdl_torch.config import load_config
     from tsdl_torch.jobs.config import GoalJobConfig, MazeJobConfig
     path = tmp_path / "maze.yaml"
-    path.write_text("env: pointmaze-giant-v0\nfourier: 8\nneural_escape_radius: 1.5\n")
+    path.write_text("env: pointmaze-giant-v0\nfourier: 8\nvalidation_tasks: 20\n")
     assert load_config(MazeJobConfig, path).fourier == 8  # the maze job leaves the key alone
-    assert load_config(GoalJobConfig, path).neural_escape_radius == 1.5
-    with pytest.raises(ValueError, match="unknown config key 'neural_escape_radius'"):
-        load_config(MazeJobConfig, path, ["neural_escape_radius=2"])  # not on its command line
-    with pytest.raises(ValueError, match="unknown config key 'neural_escape_radios'"):
-        path.write_text("neural_escape_radios: 1.5\n")
+    assert load_config(GoalJobConfig, path).validation_tasks == 20
+    with pytest.raises(ValueError, match="unknown config key 'validation_tasks'"):
+        load_config(MazeJobConfig, path, ["validation_tasks=2"])  # not on its command line
+    with pytest.raises(ValueError, match="unknown config key 'validation_taskz'"):
+        path.write_text("validation_taskz: 20\n")
         load_config(MazeJobConfig, path)

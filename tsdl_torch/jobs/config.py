@@ -15,8 +15,6 @@ from ..distances import GraphDistance
 from ..dknn import AGGREGATIONS, DkNN
 from ..envs import DOMAINS, THESIS_EPSILON
 from ..graph import WEIGHTINGS, TSDLGraph
-from ..goals import RULES as GOAL_RULES
-from ..goals import GoalReacher
 from ..quasimetric import HEADS, QuasimetricDistance, TrainConfig
 from ..waypoints import WaypointDistance
 
@@ -196,56 +194,18 @@ class GoalJobConfig(MazeJobConfig):
     distances: list = _f(("exact", "neural"), "distances to act with", choices=(
         "exact", "neural", "l2"))
     episodes_per_task: int = _f(50, "evaluation episodes per task (OGBench: 50)", low=1)
-    goal_seed: int = _f(0, "seed of the evaluation episodes", low=0)
-    goal_k: int = _f(default_of(GoalReacher, "k"), "candidate samples per step", low=1)
-    # overrides of GoalReacher's baseline rule: on large stitch the baseline at horizon 20
-    # reached 0.90 (10 episodes a task; 0.888 at 50); scoring the closest of the next 20
-    # states, widening up to 1024 candidates where none promises progress, and the successor
-    # alone near the goal reached 1.00 (0.996 at 50; docs/goals.md, the traced failures)
-    rule: str = _f("closest", "override: how candidates are scored", choices=GOAL_RULES)
-    goal_k_max: Optional[int] = _f(1024, "override: widen the candidates up to this many where "
-                                   "none promises progress (None: goal_k, off)", low=1)
-    # overrides of GoalReacher's horizon (1, the baseline rule), by distance: medium navigate,
-    # 10 episodes a task (bench/goal_variants.py, docs/goals.md): the exact distance reached
-    # 0.94 at 1, 1.00 at 5 and 20, 0.82 at 50; the network 0.62 at 5, 0.86 at 20, 0.92 at 50
-    horizon: int = _f(20, "override: transitions after a candidate whose state is scored",
-                      low=1)
-    neural_horizon: int = _f(50, "override: the horizon of the neural distance's policy (its "
-                             "near differences are noisier, so it looks further)", low=1)
-    # the network's policy keeps the baseline rule: on medium navigate (50 episodes a task) it
-    # reached 0.956 with it and 0.600 with the exact policy's (closest, k_max 1024, near goal)
-    neural_rule: str = _f("successor", "override: the rule of the neural distance's policy",
-                          choices=GOAL_RULES)
-    neural_k_max: Optional[int] = _f(None, "override: its k_max (None: goal_k, off)", low=1)
-    neural_near_goal: Optional[float] = _f(0.0, "override: its near_goal (0: off; None: "
-                                           "GoalReacher's default)", low=0)
-    escape_radius: Optional[float] = _f(None, "GoalReacher's escape_radius for the exact (and "
-                                        "chained) distance's policy, in raw xy units (None: "
-                                        "off)", low=0, low_open=True)
-    # the network's policy escapes its traps along the data's episodes (GoalReacher's
-    # escape_radius): 50 episodes a task, seed 0, without the moving samples giant navigate
-    # 93.6 against 69.2 without escapes, giant stitch 95.6 against 71.2, medium navigate 100.0
-    # against 96.0; with the moving samples (neural_min_move) medium stitch 98.0 against 97.6,
-    # large stitch 95.6 against 95.2 (without them escapes cost there: 88.8 against 95.2,
-    # 74.0 against 88.4; docs/goals.md)
-    neural_escape_radius: Optional[float] = _f(1.0, "the network's escape_radius, in raw xy "
-                                               "units (None: off)", low=0, low_open=True)
-    min_move: Optional[float] = _f(None, "GoalReacher's min_move for the exact (and chained) "
-                                   "distance's policy: where no candidate promises progress, "
-                                   "the nearest samples that move this far over the horizon "
-                                   "join them, in raw xy units (None: off)", low=0)
-    # the network's policy lets the samples that move join where a hover cluster holds it
-    # (GoalReacher's min_move): 50 episodes a task, seed 0, large stitch 95.2 against 88.4
-    # without; giant stitch 95.6 and 95.6, giant navigate 92.0 and 93.6, large navigate 95.2
-    # and 95.2 (docs/goals.md). The exact policy's stays off: medium stitch 94.0 with and
-    # without
-    neural_min_move: Optional[float] = _f(1.0, "the network's min_move (None: off)", low=0)
-    # a chained network acts with the exact distance's policy (rule, goal_k_max, horizon):
-    # its chains behave like the graph's paths. Large stitch, 10 episodes a task: 0.92 with it,
-    # 0.80 with the network's own (bench/goal_variants.py, docs/goals.md)
+    goal_seed: int = _f(0, "seed of the evaluation and validation episodes", low=0)
+    validation_tasks: int = _f(100, "validation tasks (tsdl_torch.mazes.validation_tasks, "
+                               "none an evaluation task), run before the evaluation tasks "
+                               "(0: none)", low=0)
+    validation_episodes: int = _f(1, "episodes per validation task", low=1)
+    task_seed: int = _f(0, "seed of the validation tasks", low=0)
+    # The policies are the library's defaults (GoalReacher(distance, transitions): the settings
+    # of GoalReacher.PRESETS for the distance's kind, chosen on validation tasks); variants
+    # run with bench/goal_variants.py. A chained network is a graph search: it takes the
+    # graph preset
     waypoints: int = _f(0, "chain the neural (and L2) distance through this many waypoints "
-                        "drawn from the dataset (tsdl_torch.WaypointDistance; 0: off); the "
-                        "chained network then acts with the exact distance's policy", low=0)
+                        "drawn from the dataset (tsdl_torch.WaypointDistance; 0: off)", low=0)
     waypoint_k: int = _f(default_of(WaypointDistance, "k"), "L2-nearest waypoints a state "
                          "hops to", low=1)
     record: int = _f(2, "trajectories per task drawn over the maze", low=0)

@@ -22,20 +22,18 @@ from ..distances import L2Distance
 from ..goals import GoalReacher, evaluate_goals
 from ..waypoints import WaypointDistance
 from .config import GoalJobConfig
-from .mazes import dataset_files, saved_network
+from .mazes import dataset_files, results_dir, run_folder, saved_network, tag, variant_of
 from .runlog import Run
 
-#: the columns of goals.csv that name a policy: a new GoalReacher setting goes here only
-_POLICY = ("distance", "rule", "k", "k_max", "horizon", "near_goal", "waypoints", "escape",
-           "min_move")
-_CSV = ("dataset", "seed", *_POLICY, "goal_seed", "episodes_per_task",
-        "success", "task1", "task2", "task3", "task4", "task5", "steps_to_success",
-        "seconds", "ms_per_step", "goal_seconds")
+#: the key of a goals.csv row: the same dataset, policy and distance on the same episodes
+_KEY = ("dataset", "seed", "distance", "policy", "settings", "tasks", "n_tasks",
+        "episodes_per_task", "goal_seed")
+_CSV = _KEY + ("success", "detail", "steps_to_success", "ms_per_step", "seconds",
+               "goal_seconds")
 
 
-def policies(cfg, tr, run_dir):
-    """distance name -> GoalReacher, from the PointMaze job's files."""
-    from .. import mazes
+def distances_of(cfg, tr, run_dir):
+    """distance name -> Distance, from the PointMaze job's files (nothing is fitted)."""
     made = {}
     for name in cfg.distances:
         if name == "l2":
@@ -49,16 +47,28 @@ def policies(cfg, tr, run_dir):
         if name != "exact" and cfg.waypoints:
             dist = WaypointDistance.from_transitions(dist, tr, cfg.waypoints, k=cfg.waypoint_k,
                                                      seed=cfg.seed)
-        if name == "neural" and not cfg.waypoints:
-            kw = dict(rule=cfg.neural_rule, k_max=cfg.neural_k_max, horizon=cfg.neural_horizon,
-                      near_goal=cfg.neural_near_goal, escape_radius=cfg.neural_escape_radius,
-                      min_move=cfg.neural_min_move)
-        else:
-            kw = dict(rule=cfg.rule, k_max=cfg.goal_k_max, horizon=cfg.horizon,
-                      escape_radius=cfg.escape_radius, min_move=cfg.min_move)
-        made[name] = GoalReacher(dist, tr, k=cfg.goal_k, goal_check=mazes.goal_check(cfg.env),
-                                 **kw)
+        made[name] = dist
     return made
+
+
+def policies(cfg, tr, run_dir):
+    """distance name -> the library's default GoalReacher on it."""
+    from .. import mazes
+    return {name: GoalReacher(dist, tr, goal_check=mazes.goal_check(cfg.env))
+            for name, dist in distances_of(cfg, tr, run_dir).items()}
+
+
+def settings_of(policy):
+    """A GoalReacher's settings as one short string (a goals.csv column)."""
+    p = policy
+    parts = [p.rule, f"k{p.k}", f"kmax{p.k_max}", f"h{p.horizon}", f"near{p.near_goal:g}"]
+    if p.escape_radius is not None:
+        parts.append(f"escape{p.escape_radius:g}")
+    if p.min_move is not None:
+        parts.append(f"move{p.min_move:g}")
+    if not (isinstance(p.scale, str) and p.scale == "transitions"):
+        parts.append(f"scale{p.scale if p.scale is None or isinstance(p.scale, str) else '*'}")
+    return " ".join(parts)
 
 
 def trajectory_figure(cfg, records):
@@ -87,90 +97,103 @@ def trajectory_figure(cfg, records):
     return fig
 
 
+def goal_folder(cfg):
+    """``<maze run folder>/goals``, tagged with the goal keys the command line changed."""
+    import dataclasses
+    from .config import MazeJobConfig
+    keys = ({f.name for f in dataclasses.fields(GoalJobConfig)}
+            - {f.name for f in dataclasses.fields(MazeJobConfig)})
+    return run_folder(cfg) / f"goals{tag(variant_of(cfg, keys))}"
+
+
 def run_goals(cfg: GoalJobConfig):
-    """Evaluate a GoalReacher per distance on the five tasks; returns {distance: result}."""
+    """Evaluate each distance's default GoalReacher on the validation tasks, then on the five
+    evaluation tasks; returns {distance: {"validation": result, "evaluation": result}}."""
     from .. import mazes
     set_threads(cfg.threads)
     name = mazes.dataset_name(cfg.env, cfg.dataset_type)
-    maze_run = Path(cfg.run_root) / (cfg.run_name or f"{name}__mazes__{cfg.seed}")
+    maze_run = run_folder(cfg)
     _, train, _, _ = dataset_files(cfg)
     if not train.exists():
         raise ValueError(f"the goal job needs the dataset {train}: run python -m train.mazes "
                          f"with the same config first")
     tr = Transitions.from_ogbench(train)
-    cfg.run_name = f"{maze_run.name}/goals"
+    made = policies(cfg, tr, maze_run)  # before any file is written: a missing file stops it
+    tasks = (mazes.validation_tasks(cfg.env, cfg.validation_tasks, seed=cfg.task_seed)
+             if cfg.validation_tasks else None)
+    folder = goal_folder(cfg)
+    cfg.run_name, cfg.run_root = folder.name, str(folder.parent)
     run = Run(cfg, name, "goals")
-    out, records = {}, {}
-    made = policies(cfg, tr, maze_run)
-    for dist_name, policy in made.items():
-        t0 = time.perf_counter()
-        res = evaluate_goals(policy, cfg.env, cfg.episodes_per_task, cfg.goal_seed,
-                             progress=cfg.progress, record=cfg.record)
-        res["goal_seconds"] = policy.goal_seconds_
-        res["wall_seconds"] = time.perf_counter() - t0
-        records[dist_name] = res.pop("trajectories", {})
-        out[dist_name] = res
-        for t in range(1, 6):
-            run.scalar(f"{dist_name}/task{t}_success", res[f"task{t}"])
-            run.scalar(f"{dist_name}/task{t}_steps_to_success", res[f"task{t}_steps"])
-        run.scalar(f"{dist_name}/success", res["success"])
-        run.scalar(f"{dist_name}/steps_to_success", res["steps_to_success"])
-        print(f"{name} {dist_name}: success {res['success']:.3f} "
-              + " ".join(f"{res[f'task{t}']:.2f}" for t in range(1, 6))
-              + f"; {res['seconds']:.0f} s, {1000 * res['seconds_per_step']:.2f} ms a step",
-              flush=True)
-    run.metrics.update(dataset=name, results=out)
-    results = Path(cfg.results_root)
+    results = results_dir(cfg, run.dir)
     results.mkdir(parents=True, exist_ok=True)
+    if results != Path(cfg.results_root):
+        print(f"a variant of the config ({variant_of(cfg)}): its results go to {results}, not "
+              f"{cfg.results_root}", flush=True)
+    out, records, rows = {}, {}, []
+    for dist_name, policy in made.items():
+        out[dist_name] = {}
+        for split in (("validation", "evaluation") if tasks else ("evaluation",)):
+            t0 = time.perf_counter()
+            before = policy.goal_seconds_
+            if split == "validation":
+                res = evaluate_goals(policy, cfg.env, cfg.validation_episodes, cfg.goal_seed,
+                                     tasks=tasks, progress=cfg.progress)
+                detail = " ".join(f"{b}: {100 * v:.0f}" for b, v in res["bands"].items())
+            else:
+                res = evaluate_goals(policy, cfg.env, cfg.episodes_per_task, cfg.goal_seed,
+                                     progress=cfg.progress, record=cfg.record)
+                detail = " ".join(f"{100 * res[f'task{t}']:.0f}" for t in range(1, 6))
+                records[dist_name] = res.pop("trajectories", {})
+                for t in range(1, 6):
+                    run.scalar(f"{dist_name}/task{t}_success", res[f"task{t}"])
+                    run.scalar(f"{dist_name}/task{t}_steps_to_success", res[f"task{t}_steps"])
+            res["goal_seconds"] = policy.goal_seconds_ - before
+            res["wall_seconds"] = time.perf_counter() - t0
+            out[dist_name][split] = res
+            run.scalar(f"{dist_name}/{split}_success", res["success"])
+            run.scalar(f"{dist_name}/{split}_steps_to_success", res["steps_to_success"])
+            print(f"{name} {dist_name} {split}: success {res['success']:.3f} ({detail}); "
+                  f"{res['seconds']:.0f} s, {1000 * res['seconds_per_step']:.2f} ms a step",
+                  flush=True)
+            rows.append(dict(
+                dataset=name, seed=cfg.seed, distance=dist_name + _chained(policy.distance),
+                policy="reacher", settings=settings_of(policy), tasks=split,
+                n_tasks=len(tasks) if split == "validation" else 5,
+                episodes_per_task=(cfg.validation_episodes if split == "validation"
+                                   else cfg.episodes_per_task),
+                goal_seed=cfg.goal_seed, success=res["success"], detail=detail,
+                steps_to_success=res["steps_to_success"],
+                ms_per_step=1000 * res["seconds_per_step"], seconds=res["seconds"],
+                goal_seconds=res["goal_seconds"]))
+    run.metrics.update(dataset=name, results=out)
     if cfg.record:  # one picture per distance, so a run of one leaves the other's alone
         stem = name if cfg.seed == 0 else f"{name}-seed{cfg.seed}"
         for dist_name, rec in records.items():
             fig = trajectory_figure(cfg, {dist_name: rec})
-            # a chained distance's picture beside the plain one's
-            way = "_waypoints" if _waypoints(made[dist_name].distance) else ""
+            way = "_waypoints" if _chained(made[dist_name].distance) else ""
             fig.savefig(results / f"{stem}_{dist_name}{way}_goals.png", dpi=80)
             run.writer.add_figure(f"{dist_name}/trajectories", fig, 0)
     write_json(run.dir / "goals.json", out)
-    append_rows(results / "goals.csv", [
-        dict(dataset=name, seed=cfg.seed, distance=d, rule=made[d].rule, k=made[d].k,
-             k_max=made[d].k_max, near_goal=made[d].near_goal, horizon=made[d].horizon,
-             waypoints=_waypoints(made[d].distance), escape=made[d].escape_radius or 0,
-             min_move=made[d].min_move or 0.0,
-             goal_seed=cfg.goal_seed, episodes_per_task=cfg.episodes_per_task,
-             ms_per_step=1000 * r["seconds_per_step"],
-             **{k: r[k] for k in _CSV if k in r}) for d, r in out.items()])
-    run.finish({f"hparam/{d}_success": r["success"] for d, r in out.items()})
+    append_rows(results / "goals.csv", rows)
+    run.finish({f"hparam/{d}_{split}_success": r[split]["success"]
+                for d, r in out.items() for split in r})
     return out
 
 
-def _waypoints(distance):
-    return len(distance.waypoints_) if isinstance(distance, WaypointDistance) else 0
-
-
-def _fill_old(row):
-    """A row of goals.csv written before a column was: dataset seed 0, no widening, no near
-    goal (GoalReacher then scored by the horizon everywhere), no waypoints, no escapes, every
-    sample a candidate."""
-    row["seed"] = row.get("seed") or "0"
-    row["waypoints"] = row.get("waypoints") or "0"
-    row["escape"] = row.get("escape") or "0"
-    row["min_move"] = row.get("min_move") or "0.0"
-    row["k_max"] = row.get("k_max") or row["k"]
-    row["near_goal"] = row.get("near_goal") or "0.0"
+def _chained(distance):
+    return (f" + {len(distance.waypoints_)} waypoints"
+            if isinstance(distance, WaypointDistance) else "")
 
 
 def append_rows(path, rows):
-    """Add ``rows`` to the CSV at ``path``, replacing earlier rows of the same dataset, seed,
-    policy (``_POLICY``) and goal seed: the same policy on the same episodes."""
-    key = ("dataset", "seed", *_POLICY, "goal_seed")
+    """Add ``rows`` to the CSV at ``path``, replacing earlier rows of the same key (``_KEY``):
+    the same policy on the same episodes."""
     old = []
     if path.exists():
         with open(path, newline="") as fh:
             old = list(csv.DictReader(fh))
-    new_keys = {tuple(str(r[k]) for k in key) for r in rows}
-    for r in old:  # rows written before a column was: seed 0, no widening, no near goal
-        _fill_old(r)
-    kept = [r for r in old if tuple(r[k] for k in key) not in new_keys]
+    new_keys = {tuple(str(r[k]) for k in _KEY) for r in rows}
+    kept = [r for r in old if tuple(r.get(k, "") for k in _KEY) not in new_keys]
     with atomic_path(path) as tmp:
         with open(tmp, "w", newline="") as fh:
             w = csv.DictWriter(fh, fieldnames=_CSV, extrasaction="ignore")
@@ -193,45 +216,45 @@ ANCHORS = {
 
 
 def write_report(results_root):
-    """``results_root/goals.md``: the success of every row of goals.csv beside the published
-    methods (mean over the goal seeds that ran, with their number)."""
-    from collections import defaultdict
+    """``results_root/goals.md``: per dataset, distance and policy (its settings), the success
+    on the validation and on the evaluation tasks, mean over the seeds that ran (dataset seed
+    with evaluation seed; their number in brackets), beside the published methods."""
     root = Path(results_root)
     path = root / "goals.csv"
     if not path.exists():
         raise ValueError(f"no {path}: python -m train.goals writes it")
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
-    by = defaultdict(list)
+    by = {}
     for r in rows:
-        _fill_old(r)
-        by[tuple(r[k] for k in ("dataset", *_POLICY))].append(r)
+        by.setdefault(tuple(r[k] for k in ("dataset", "distance", "policy", "settings")),
+                      {}).setdefault(r["tasks"], []).append(r)
     methods = list(next(iter(ANCHORS.values())))
-    out = ["# PointMaze goal reaching: success (%) on OGBench's five evaluation tasks", "",
+    out = ["# PointMaze goal reaching: success (%) of the library's default policies", "",
            "Written by `python -m train.goals --report` from `results/pointmaze/goals.csv`. "
-           "Ours: datasets regenerated by OGBench's protocol (tsdl_torch.mazes), 50 episodes a "
-           "task, mean over the seeds that ran (dataset and evaluation seed; their number in "
-           "brackets). The "
-           "published methods: the full 1M OGBench datasets, 8 seeds (OGBench, Table 2).", "",
-           "| dataset | distance (rule, k, k_max, horizon, near goal) | success | tasks 1-5 | "
-           "steps to success | "
+           "Ours: datasets regenerated by OGBench's protocol (tsdl_torch.mazes), the policy "
+           "`GoalReacher(distance, transitions)`; validation: `tsdl_torch.mazes.validation_tasks` "
+           "(none an evaluation task; the settings were chosen on them), evaluation: OGBench's "
+           "five tasks, 50 episodes each. Mean over the seeds that ran (dataset seed with "
+           "evaluation seed; their number in brackets). The published methods: the full 1M "
+           "OGBench datasets, 8 seeds (OGBench, Table 2).", "",
+           "| dataset | distance | policy (settings) | validation | evaluation | tasks 1-5 | "
            "ms a step | " + " | ".join(methods) + " |",
-           "|---|---|---|---|---|---|" + "---|" * len(methods)]
-    for (dataset, dist, rule, k, k_max, horizon, near, way, escape,
-         move), rs in sorted(by.items()):
-        if way != "0":
-            dist = f"{dist} + {way} waypoints"
-        if float(escape):
-            dist = f"{dist}, escapes within {float(escape):g}"
-        if float(move):
-            dist = f"{dist}, moving samples ({float(move):g})"
-        mean = lambda key: np.mean([float(r[key]) for r in rs])  # noqa: E731
+           "|---|---|---|---|---|---|---|" + "---|" * len(methods)]
+    for (dataset, dist, policy, settings), splits in sorted(by.items()):
+        def mean(split, key):
+            rs = splits.get(split, [])
+            return np.mean([float(r[key]) for r in rs]) if rs else float("nan")
+        ev = splits.get("evaluation", [])
+        tasks = ""
+        if ev:
+            per = np.mean([[float(x) for x in r["detail"].split()] for r in ev], axis=0)
+            tasks = " ".join(f"{v:.0f}" for v in per)
+        cell = {s: (f"{100 * mean(s, 'success'):.1f} ({len(splits[s])})" if s in splits
+                    else "") for s in ("validation", "evaluation")}
         anchors = ANCHORS.get(dataset, {})
-        tasks = " ".join(f"{100 * mean(f'task{t}'):.0f}" for t in range(1, 6))
-        out.append(f"| {dataset} | {dist} ({rule}, {k}, {k_max}, {horizon}, "
-                   f"{float(near):g}) | "
-                   f"{100 * mean('success'):.1f} ({len(rs)}) | {tasks} | "
-                   f"{mean('steps_to_success'):.0f} | {mean('ms_per_step'):.2f} | "
+        out.append(f"| {dataset} | {dist} | {policy} ({settings}) | {cell['validation']} | "
+                   f"{cell['evaluation']} | {tasks} | {mean('evaluation', 'ms_per_step'):.2f} | "
                    + " | ".join(str(anchors.get(m, "")) for m in methods) + " |")
     report = root / "goals.md"
     with atomic_path(report) as tmp:
