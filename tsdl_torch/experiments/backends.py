@@ -8,17 +8,12 @@ cores without oversubscribing them.
 """
 from __future__ import annotations
 
-import contextlib
-import os
 import time
 import traceback
 import warnings
 
+from .._parallel import imap
 from .methods import CellLog
-
-#: Thread limits for worker processes, set before they import numpy/torch/numba.
-THREAD_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
-              "NUMEXPR_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
 
 
 def limit_threads():
@@ -59,83 +54,21 @@ def serial(tasks, n_workers=None, ray_address=None):
         yield (task, *execute_cell(*task, limit=False))
 
 
-@contextlib.contextmanager
-def _thread_env():
-    """THREAD_ENV in os.environ while worker processes are started (they inherit it)."""
-    old = {k: os.environ.get(k) for k in THREAD_ENV}
-    os.environ.update(THREAD_ENV)
-    try:
-        yield
-    finally:
-        for k, v in old.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-def _worker_init():
-    # A worker whose driver was killed would finish its cell for nobody: die with the driver.
-    with contextlib.suppress(Exception):
-        import ctypes
-        import signal
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+def _pooled(tasks, n_workers, backend, ray_address=None):
+    tasks = list(tasks)
+    for i, error, out in imap(execute_cell, tasks, n_workers, backend, ray_address):
+        # execute_cell never raises: an error is a worker that died (killed, out of memory)
+        yield (tasks[i], *(out if error is None else ("error", f"{type(error).__name__}: {error}")))
 
 
 def process_pool(tasks, n_workers=None, ray_address=None):
-    """A local ``ProcessPoolExecutor`` (spawned workers: no fork of a threaded parent)."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    tasks = list(tasks)
-    if not tasks:
-        return
-    n = min(n_workers or os.cpu_count() or 1, len(tasks))
-    with _thread_env():
-        ex = ProcessPoolExecutor(max_workers=n, mp_context=mp.get_context("spawn"),
-                                 initializer=_worker_init)
-        try:
-            futures = {ex.submit(execute_cell, *task): task for task in tasks}
-            for fut in as_completed(futures):
-                try:
-                    status, payload = fut.result()
-                except Exception as exc:  # the worker died (killed, out of memory)
-                    status, payload = "error", f"{type(exc).__name__}: {exc}"
-                yield futures[fut], status, payload
-        except BaseException:
-            ex.shutdown(wait=False, cancel_futures=True)
-            raise
-        ex.shutdown(wait=True)
+    """A local process pool (spawned workers: no fork of a threaded parent)."""
+    yield from _pooled(tasks, n_workers, "process")
 
 
 def ray_backend(tasks, n_workers=None, ray_address=None):
     """Ray tasks of one CPU each; starts a local instance unless one runs or an address is given."""
-    from .._extras import require
-    ray = require("ray", "backend='ray'")
-
-    tasks = list(tasks)
-    if not tasks:
-        return
-    own = not ray.is_initialized()
-    if own:
-        kw = dict(num_cpus=n_workers or os.cpu_count()) if ray_address is None else {}
-        ray.init(address=ray_address, include_dashboard=False, log_to_driver=False,
-                 runtime_env={"env_vars": THREAD_ENV}, **kw)
-    try:
-        remote = ray.remote(num_cpus=1, max_retries=0)(execute_cell)
-        pending = {remote.remote(*task): task for task in tasks}
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            for ref in done:
-                task = pending.pop(ref)
-                try:
-                    status, payload = ray.get(ref)
-                except Exception as exc:  # the worker died
-                    status, payload = "error", f"{type(exc).__name__}: {exc}"
-                yield task, status, payload
-    finally:
-        if own:
-            ray.shutdown()
+    yield from _pooled(tasks, n_workers, "ray", ray_address)
 
 
 BACKEND_FUNCS = {"serial": serial, "process": process_pool, "ray": ray_backend}
