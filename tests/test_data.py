@@ -127,3 +127,53 @@ def test_collect_takes_box_action_spaces():
     t = T.collect("Pendulum-v1", 1, seed=0)
     assert not t.discrete and t.action_dim == 1 and len(t) == 200
     assert np.all(np.abs(t.actions) <= 2.0)
+
+
+def with_infos(n=4):
+    rng = np.random.default_rng(1)
+    return dict(infos=dict(qpos=rng.normal(size=(n, 3)), button_states=rng.integers(0, 2, (n, 2))),
+                next_infos=dict(qpos=rng.normal(size=(n, 3)),
+                                button_states=rng.integers(0, 2, (n, 2))))
+
+
+def test_infos_are_kept_by_subset_concatenate_and_save_load(tmp_path):
+    t = T.Transitions(**good(), episodes=np.array([0, 0, 1, 1]), **with_infos())
+    assert "infos=['button_states', 'qpos']" in repr(t)
+    s = t.subset([3, 1])
+    np.testing.assert_array_equal(s.infos["qpos"], t.infos["qpos"][[3, 1]])
+    np.testing.assert_array_equal(s.next_infos["button_states"],
+                                  t.next_infos["button_states"][[3, 1]])
+    c = T.Transitions.concatenate([t.subset([0, 1]), t.subset([2, 3])])
+    t.save(tmp_path / "b.npz")
+    for u in (c, T.Transitions.load(tmp_path / "b.npz")):
+        for which in ("infos", "next_infos"):
+            for k, v in getattr(t, which).items():
+                np.testing.assert_array_equal(getattr(u, which)[k], v)
+                assert getattr(u, which)[k].dtype == v.dtype  # int64 stays int64
+        np.testing.assert_array_equal(u.episodes, t.episodes)
+    assert T.Transitions(**good()).infos == {} and "infos" not in repr(T.Transitions(**good()))
+
+
+@pytest.mark.parametrize("change,match", [
+    (dict(next_infos={}), r"infos and next_infos must hold the same keys; got \['qpos'\] and \[\]"),
+    (dict(infos=dict(qpos=np.zeros((3, 2)))), r"infos\['qpos'\] must have 4 rows"),
+    (dict(infos=dict(qpos=np.full((4, 2), np.nan))), r"infos\['qpos'\] must be finite; row 0"),
+    (dict(infos=dict(qpos=np.zeros((4, 3)))), "must have the same shape and dtype"),
+    (dict(infos=dict(terminals=np.zeros((4, 2))), next_infos=dict(terminals=np.zeros((4, 2)))),
+     "infos keys must be names without '/' other than"),
+    (dict(infos=[1]), "infos must be a dict of arrays; got list"),
+])
+def test_bad_infos_are_refused(change, match):
+    kw = dict(infos=dict(qpos=np.zeros((4, 2))), next_infos=dict(qpos=np.zeros((4, 2))))
+    with pytest.raises(ValueError, match=match):
+        T.Transitions(**good(), **{**kw, **change})
+
+
+def test_concatenate_refuses_batches_of_other_kinds():
+    t = T.Transitions(**good(), **with_infos())
+    with pytest.raises(ValueError, match="batch 1 is"):
+        T.Transitions.concatenate([t, T.Transitions(**good())])
+    with pytest.raises(ValueError, match="at least one"):
+        T.Transitions.concatenate([])
+    assert T.Transitions.concatenate([T.Transitions(**good()), T.Transitions(
+        **{**good(), "actions": np.array([0, 4, 0, 1])})]).n_actions == 5

@@ -91,18 +91,22 @@ def test_ogbench_own_loader_agrees(tmp_path):
 
 
 def test_from_ogbench_reads_published_layout_exactly(tmp_path):
-    # As OGBench's generators write: float32 states, bool terminals, qpos/qvel beside them.
+    # As OGBench's generators write: float32 states, bool terminals, qpos beside them (infos).
     rng = np.random.default_rng(2)
     obs = rng.normal(size=(5, 3)).astype(np.float32)
     terminals = np.array([0, 0, 1, 0, 1], bool)
+    qpos = rng.normal(size=(5, 2)).astype(np.float32)
     np.savez_compressed(tmp_path / "a.npz", observations=obs, terminals=terminals,
-                        actions=rng.normal(size=5).astype(np.float32), qpos=np.zeros((5, 2)))
+                        actions=rng.normal(size=5).astype(np.float32), qpos=qpos,
+                        note=np.array([1, 2]))  # not one row per state: not an info
     t = Transitions.from_ogbench(tmp_path / "a.npz")
     assert t.observations.dtype == np.float64 and t.actions.shape == (3, 1)
     np.testing.assert_array_equal(t.observations, obs[[0, 1, 3]].astype(np.float64))
     np.testing.assert_array_equal(t.next_observations, obs[[1, 2, 4]].astype(np.float64))
     assert t.episodes.tolist() == [0, 0, 1] and t.truncated.tolist() == [False, True, True]
     assert not t.terminated.any() and not t.rewards.any()
+    np.testing.assert_array_equal(t.infos["qpos"], qpos[[0, 1, 3]])
+    np.testing.assert_array_equal(t.next_infos["qpos"], qpos[[1, 2, 4]])
     d = ogbench_loader()(str(tmp_path / "a.npz"))
     np.testing.assert_array_equal(d["next_observations"], t.next_observations)
     # powderworld stores int actions: discrete
@@ -268,3 +272,39 @@ def test_to_minari_overwrite(minari):
     other = chained(discrete=False, seed=5)
     other.to_minari("test/over-v0", overwrite=True, **spaces)
     assert_same(other, Transitions.from_minari("test/over-v0"))
+
+
+def test_ogbench_infos_round_trip_and_published_keys(tmp_path):
+    # OGBench's manipulation files hold qpos, qvel and button_states, one row per state
+    t = chained(discrete=False)
+    rng = np.random.default_rng(3)
+    lengths = (3, 1, 4)
+    states = [rng.normal(size=(n + 1, 2)) for n in lengths]
+    buttons = [rng.integers(0, 2, (n + 1, 3)) for n in lengths]
+    infos = dict(qpos=np.concatenate([s[:-1] for s in states]),
+                 button_states=np.concatenate([b[:-1] for b in buttons]))
+    nxt = dict(qpos=np.concatenate([s[1:] for s in states]),
+               button_states=np.concatenate([b[1:] for b in buttons]))
+    t = Transitions(t.observations, t.actions, t.rewards, t.next_observations, t.terminated,
+                    t.truncated, episodes=t.episodes, infos=infos, next_infos=nxt)
+    path = t.to_ogbench(tmp_path / "d.npz")
+    with np.load(path) as z:
+        assert sorted(z.files) == ["actions", "button_states", "observations", "qpos",
+                                   "terminals"]
+        np.testing.assert_array_equal(z["qpos"], np.concatenate(states))  # the final states too
+        assert z["button_states"].dtype == np.int64
+    u = Transitions.from_ogbench(path)
+    assert_same(t, u)
+    for which in ("infos", "next_infos"):
+        for k, v in getattr(t, which).items():
+            np.testing.assert_array_equal(getattr(u, which)[k], v)
+    assert sorted(Transitions.from_ogbench(path, infos=["qpos"]).infos) == ["qpos"]
+    assert Transitions.from_ogbench(path, infos=[]).infos == {}
+    with pytest.raises(ValueError, match=r"infos must name other keys of .*\['qvel'\]"):
+        Transitions.from_ogbench(path, infos=["qvel"])
+    # infos that do not chain would be written wrong: refused like observations
+    bad = dict(nxt, qpos=nxt["qpos"] + 1)
+    with pytest.raises(ValueError, match=r"row 0 has next_infos\['qpos'\]"):
+        Transitions(t.observations, t.actions, t.rewards, t.next_observations, t.terminated,
+                    t.truncated, episodes=t.episodes, infos=infos,
+                    next_infos=bad).to_ogbench(tmp_path / "e.npz")

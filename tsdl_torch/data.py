@@ -14,6 +14,8 @@ from ._checks import check_scalar, check_states
 from ._io import atomic_path
 
 _FIELDS = ("observations", "actions", "rewards", "next_observations", "terminated", "truncated")
+# names an info cannot take: the batch's fields, the other keys of save's and to_ogbench's files
+_RESERVED = _FIELDS + ("terminals", "n_actions", "episodes")
 
 
 class Transitions:
@@ -35,6 +37,14 @@ class Transitions:
         it. Not allowed with continuous actions.
     episodes : array of shape (N,), optional
         Episode index of every transition (``collect`` fills it; it defines held-out trajectories).
+    infos, next_infos : dict of str to array of shape (N, ...), optional
+        More per-row facts of the state ``s`` (``infos``) and of ``s'`` (``next_infos``), with
+        the same keys, shapes and dtypes: the simulator state that the observation does not
+        hold (OGBench's ``qpos``, ``qvel``, ``button_states``). Kept by :meth:`subset`,
+        :meth:`concatenate`, :meth:`save` / :meth:`load` and :meth:`to_ogbench` /
+        :meth:`from_ogbench` (as the file's keys of those names); the distances ignore them,
+        and checkpoints that embed a batch (DkNN, GoalReacher) and Minari datasets leave them
+        out. Numbers or booleans, finite; kept in their dtype.
 
     Every array is checked when the batch is made; bad input raises ``ValueError`` naming the
     field and the offending value.
@@ -47,10 +57,12 @@ class Transitions:
         Size of the discrete action space (``None`` for continuous actions).
     action_dim : int or None
         Length of a continuous action (``None`` for discrete actions).
+    infos, next_infos : dict
+        Empty when none were given.
     """
 
     def __init__(self, observations, actions, rewards, next_observations, terminated, truncated,
-                 *, n_actions=None, episodes=None):
+                 *, n_actions=None, episodes=None, infos=None, next_infos=None):
         obs = _states(observations, "observations")
         n, d = obs.shape
         if n == 0:
@@ -66,6 +78,7 @@ class Transitions:
         self.terminated = _bool_vector(terminated, "terminated", n)
         self.truncated = _bool_vector(truncated, "truncated", n)
         self.episodes = None if episodes is None else _int_vector(episodes, "episodes", n)
+        self.infos, self.next_infos = _infos(infos, next_infos, n)
 
     def __len__(self):
         return len(self.actions)
@@ -91,14 +104,40 @@ class Transitions:
     def __repr__(self):
         acts = (f"n_actions={self.n_actions}" if self.discrete else
                 f"action_dim={self.action_dim}")
+        infos = f", infos={sorted(self.infos)}" if self.infos else ""
         return (f"Transitions(n={len(self)}, state_dim={self.state_dim}, {acts}, "
-                f"n_episodes={self.n_episodes})")
+                f"n_episodes={self.n_episodes}{infos})")
 
     def subset(self, index):
         """The transitions at ``index`` (a mask or integer array), as a new batch."""
         index = np.asarray(index)
         return Transitions(*(getattr(self, f)[index] for f in _FIELDS), n_actions=self.n_actions,
-                           episodes=None if self.episodes is None else self.episodes[index])
+                           episodes=None if self.episodes is None else self.episodes[index],
+                           infos={k: v[index] for k, v in self.infos.items()},
+                           next_infos={k: v[index] for k, v in self.next_infos.items()})
+
+    @classmethod
+    def concatenate(cls, batches):
+        """One batch of the rows of ``batches`` in order. They must agree in kind (discrete or
+        continuous actions, dimensions, whether they carry episodes, the infos' keys); a
+        discrete batch gets the largest ``n_actions``."""
+        batches = list(batches)
+        if not batches:
+            raise ValueError("batches must hold at least one Transitions; got none")
+        first = batches[0]
+        for i, b in enumerate(batches[1:], 1):
+            if ((b.discrete, b.state_dim, b.action_dim, b.episodes is None, sorted(b.infos))
+                    != (first.discrete, first.state_dim, first.action_dim,
+                        first.episodes is None, sorted(first.infos))):
+                raise ValueError(f"batches must agree in action kind, dimensions, episodes and "
+                                 f"infos; batch {i} is {b!r}, batch 0 {first!r}")
+        cat = {f: np.concatenate([getattr(b, f) for b in batches]) for f in _FIELDS}
+        return cls(**cat, n_actions=None if not first.discrete else
+                   max(b.n_actions for b in batches),
+                   episodes=None if first.episodes is None else
+                   np.concatenate([b.episodes for b in batches]),
+                   **{which: {k: np.concatenate([getattr(b, which)[k] for b in batches])
+                              for k in first.infos} for which in ("infos", "next_infos")})
 
     def save(self, path):
         """Write the batch to ``path`` (``.npz``), atomically."""
@@ -107,6 +146,8 @@ class Transitions:
             arrays["n_actions"] = np.int64(self.n_actions)
         if self.episodes is not None:
             arrays["episodes"] = self.episodes
+        for which in ("infos", "next_infos"):
+            arrays.update({f"{which}/{k}": v for k, v in getattr(self, which).items()})
         with atomic_path(path) as tmp:
             with open(tmp, "wb") as fh:  # a file object stops numpy appending a second ".npz"
                 np.savez_compressed(fh, **arrays)
@@ -125,8 +166,10 @@ class Transitions:
             raise ValueError(f"{path} is not a Transitions file: missing {missing}")
         n_actions = int(arrays.pop("n_actions")) if "n_actions" in arrays else None
         episodes = arrays.pop("episodes", None)
+        infos = {which: {k.split("/", 1)[1]: v for k, v in arrays.items()
+                         if k.startswith(which + "/")} for which in ("infos", "next_infos")}
         arrays = {f: arrays[f] for f in _FIELDS}
-        return cls(**arrays, n_actions=n_actions, episodes=episodes)
+        return cls(**arrays, n_actions=n_actions, episodes=episodes, **infos)
 
     def _payload(self):
         """The batch as plain data for a checkpoint (the objects that embed it: DkNN,
@@ -146,13 +189,15 @@ class Transitions:
     # when a Minari dataset is read or written.
 
     @classmethod
-    def from_ogbench(cls, path):
+    def from_ogbench(cls, path, infos=None):
         """Read an OGBench dataset file (``.npz``).
 
-        The file holds flat arrays ``observations``, ``actions`` and ``terminals`` (other keys,
-        such as ``qpos`` and ``qvel``, are ignored). Each trajectory's rows are consecutive and
-        ``terminals`` is 1 on its last row; that row has no next state, so a trajectory of ``T``
-        rows gives ``T - 1`` transitions (the layout of ``ogbench.utils.load_dataset``).
+        The file holds flat arrays ``observations``, ``actions`` and ``terminals``. Each
+        trajectory's rows are consecutive and ``terminals`` is 1 on its last row; that row has
+        no next state, so a trajectory of ``T`` rows gives ``T - 1`` transitions (the layout of
+        ``ogbench.utils.load_dataset``). Other keys with one row per file row, such as ``qpos``,
+        ``qvel`` and ``button_states``, become ``infos`` (their row of each transition's state)
+        and ``next_infos`` (the next state's), in the file's dtype.
 
         OGBench files hold no rewards: ``rewards`` are read as zeros. Trajectory ends are time
         limits, not terminal states: ``truncated`` is True on each trajectory's last transition
@@ -167,6 +212,9 @@ class Transitions:
         ----------
         path : str or Path
             The ``.npz`` file.
+        infos : list of str, optional
+            The other keys to read (each must be in the file); default: all of them (an empty
+            list reads none).
 
         Returns
         -------
@@ -179,7 +227,7 @@ class Transitions:
             NaN or inf, ``terminals`` not 0/1 or not 1 on the last row, a one-row trajectory.
         """
         from .formats import read_ogbench
-        return read_ogbench(cls, path)
+        return read_ogbench(cls, path, infos)
 
     def to_ogbench(self, path):
         """Write the batch as an OGBench dataset file (``.npz``), atomically.
@@ -190,7 +238,9 @@ class Transitions:
         trajectory is written as its states plus its final next state, with ``terminals`` 1 on
         that last row; the last row's action has no transition and is written as zeros.
         Observations and continuous actions are float64, discrete actions int64, ``terminals``
-        bool. ``numpy`` does not add ``.npz`` to ``path``.
+        bool. Each key of ``infos`` is written as a key of that name, in its dtype: ``infos``'
+        rows, and ``next_infos``' row for each trajectory's final state (they must chain like
+        the observations). ``numpy`` does not add ``.npz`` to ``path``.
 
         The layout holds no rewards and no done flags: :meth:`from_ogbench` gives back the same
         observations, actions, next observations and trajectories (``episodes`` renumbered 0, 1,
@@ -398,6 +448,45 @@ def _int_vector(x, name, n):
         i = int(np.argmax(big))
         raise ValueError(f"{name} must be integers below 2**63; entry {i} is {arr[i].item()!r}")
     return arr.astype(np.int64)
+
+
+def _infos(infos, next_infos, n):
+    """``(infos, next_infos)`` as two dicts of checked ``(n, ...)`` arrays with the same keys,
+    shapes and dtypes."""
+    out = []
+    for which, d in (("infos", infos), ("next_infos", next_infos)):
+        if d is None:
+            d = {}
+        if not isinstance(d, dict):
+            raise ValueError(f"{which} must be a dict of arrays; got {type(d).__name__}")
+        out.append(d)
+    if sorted(out[0]) != sorted(out[1]):
+        raise ValueError(f"infos and next_infos must hold the same keys; got {sorted(out[0])} "
+                         f"and {sorted(out[1])}")
+    checked = ({}, {})
+    for key in out[0]:
+        if not isinstance(key, str) or not key or "/" in key or key in _RESERVED:
+            raise ValueError(f"infos keys must be names without '/' other than "
+                             f"{list(_RESERVED)}; got {key!r}")
+        for which, d, c in zip(("infos", "next_infos"), out, checked):
+            name = f"{which}[{key!r}]"
+            arr = np.ascontiguousarray(d[key])
+            if arr.ndim == 0 or len(arr) != n:
+                raise ValueError(f"{name} must have {n} rows like observations; got shape "
+                                 f"{arr.shape}")
+            if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number)
+                                           or arr.dtype == bool):
+                raise ValueError(f"{name} must be numeric; got dtype {arr.dtype}")
+            _check_real(arr, name)
+            if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+                row = int(np.argmax(~np.isfinite(arr.reshape(n, -1)).all(axis=1)))
+                raise ValueError(f"{name} must be finite; row {row} is {arr[row].tolist()}")
+            c[key] = arr
+        a, b = checked[0][key], checked[1][key]
+        if (a.shape, a.dtype) != (b.shape, b.dtype):
+            raise ValueError(f"infos[{key!r}] and next_infos[{key!r}] must have the same shape "
+                             f"and dtype; got {a.shape} {a.dtype} and {b.shape} {b.dtype}")
+    return checked
 
 
 def _bool_vector(x, name, n):

@@ -57,16 +57,21 @@ def trajectories(transitions, writer):
     stops = np.r_[starts[1:], n]
     inside = np.ones(n - 1, bool)  # row i and row i + 1 are in the same trajectory
     inside[stops[:-1] - 1] = False
-    broken = inside & (t.next_observations[:-1] != t.observations[1:]).any(axis=1)
+    _check_chain(inside, t.observations, t.next_observations, writer, "observations")
+    return starts, stops
+
+
+def _check_chain(inside, states, next_states, writer, name):
+    """Raise unless ``next_states[i] == states[i + 1]`` wherever ``inside[i]``."""
+    rows = lambda a: a.reshape(len(a), -1)  # noqa: E731
+    broken = inside & (rows(next_states)[:-1] != rows(states)[1:]).any(axis=1)
     if broken.any():
         i = int(np.argmax(broken))
         raise ValueError(
-            f"{writer} needs transitions that chain: inside a trajectory each next_observations "
-            f"row must equal the following observations row; row {i} has next_observations "
-            f"{t.next_observations[i].tolist()} but row {i + 1} has observations "
-            f"{t.observations[i + 1].tolist()}. Mark trajectory ends with episodes, terminated "
-            f"or truncated.")
-    return starts, stops
+            f"{writer} needs transitions that chain: inside a trajectory each next_{name} row "
+            f"must equal the following {name} row; row {i} has next_{name} "
+            f"{next_states[i].tolist()} but row {i + 1} has {name} {states[i + 1].tolist()}. "
+            f"Mark trajectory ends with episodes, terminated or truncated.")
 
 
 def _rows(arr):
@@ -86,7 +91,7 @@ def _with_source(source, build):
 # OGBench
 
 
-def read_ogbench(cls, path):
+def read_ogbench(cls, path, infos=None):
     """Read an OGBench ``.npz`` file as a ``cls`` (``Transitions``, which passes itself: this
     module does not import it); see :meth:`Transitions.from_ogbench`."""
     # The arrays are read here with np.load rather than ogbench.utils.load_dataset: that loader
@@ -107,10 +112,31 @@ def read_ogbench(cls, path):
         if missing:
             raise ValueError(f"{path} is not an OGBench dataset: missing key(s) {missing} "
                              f"(it holds {sorted(z.files)})")
+        if infos is not None:
+            if isinstance(infos, str):
+                raise ValueError(f"infos must be a list of key names; got the string {infos!r}")
+            absent = [k for k in infos if k in _OGBENCH_KEYS or k not in z.files]
+            if absent:
+                raise ValueError(f"infos must name other keys of {path}; {absent} are not "
+                                 f"among them ({sorted(set(z.files) - set(_OGBENCH_KEYS))})")
         arrays = {k: _npz_member(z, k, path) for k in _OGBENCH_KEYS}
-    obs, actions, terminals = (arrays[k] for k in _OGBENCH_KEYS)
-    terminals = _ogbench_terminals(terminals, path)
-    n = len(terminals)
+        terminals = _ogbench_terminals(arrays["terminals"], path)
+        n = len(terminals)
+        extra = {}
+        for k in (z.files if infos is None else infos):
+            if k in _OGBENCH_KEYS:
+                continue
+            if infos is not None:
+                arr = _npz_member(z, k, path)
+                if arr.ndim == 0 or len(arr) != n:
+                    raise ValueError(f"{path}: key '{k}' must have {n} rows like 'terminals'; "
+                                     f"got shape {arr.shape}")
+            else:  # all of them: the per-row facts; a key of another length or kind is not one
+                arr = _npz_member(z, k, path, lenient=True)
+                if arr is None or arr.ndim == 0 or len(arr) != n:
+                    continue
+            extra[k] = arr
+    obs, actions = arrays["observations"], arrays["actions"]
     for key, arr in (("observations", obs), ("actions", actions)):
         if arr.ndim == 0 or len(arr) != n:
             raise ValueError(f"{path}: key '{key}' must have {n} rows like 'terminals'; got "
@@ -134,15 +160,23 @@ def read_ogbench(cls, path):
     m = int(has_next.sum())
     return _with_source(path, lambda: cls(
         states[has_next], acts, np.zeros(m), states[is_next], np.zeros(m, bool),
-        terminals[1:][has_next[:-1]], episodes=trajectory[has_next]))
+        terminals[1:][has_next[:-1]], episodes=trajectory[has_next],
+        infos={k: v[has_next] for k, v in extra.items()},
+        next_infos={k: v[is_next] for k, v in extra.items()}))
 
 
-def _npz_member(z, key, path):
+def _npz_member(z, key, path, lenient=False):
+    """The array ``z[key]``; a ``ValueError`` if it cannot be read or is not numbers (None
+    instead where ``lenient``)."""
     try:
         arr = z[key]
     except (OSError, EOFError, ValueError, zipfile.BadZipFile, zlib.error) as exc:
+        if lenient:
+            return None
         raise ValueError(f"{path}: cannot read key '{key}': {exc}") from exc
     if arr.dtype.kind not in "biuf":
+        if lenient:
+            return None
         raise ValueError(f"{path}: key '{key}' must hold real numbers or booleans; got dtype "
                          f"{arr.dtype}")
     return arr
@@ -176,6 +210,10 @@ def write_ogbench(transitions, path):
     t = transitions
     starts, stops = trajectories(t, "to_ogbench")
     ends = stops - 1
+    inside = np.ones(len(t) - 1, bool)
+    inside[ends[:-1]] = False
+    for k in t.infos:
+        _check_chain(inside, t.infos[k], t.next_infos[k], "to_ogbench", f"infos[{k!r}]")
     read_back = np.zeros(len(t), bool)
     read_back[ends] = True
     lost = [what for what, dropped in (
@@ -190,6 +228,8 @@ def write_ogbench(transitions, path):
                   actions=np.insert(t.actions, stops, 0, axis=0),
                   terminals=np.zeros(len(t) + len(stops), bool))
     arrays["terminals"][stops + np.arange(len(stops))] = True  # where the final states went
+    arrays.update({k: np.insert(v, stops, t.next_infos[k][ends], axis=0)
+                   for k, v in t.infos.items()})
     path = Path(path)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as fh:  # a file object stops numpy appending a second ".npz"
