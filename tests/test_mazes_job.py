@@ -22,8 +22,9 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert job.main(args + ["stages=[data]"]) == 0
     name = "pointmaze-medium-navigate-v0"
     data = tmp_path / "data"
-    train, val = data / f"{name}.npz", data / f"{name}-val.npz"
-    assert train.exists() and val.exists()
+    # keyed by its size: not OGBench's recipe (1000 x 1001)
+    train, val = data / f"{name}-6x120.npz", data / f"{name}-6x120-val.npz"
+    assert train.exists() and val.exists() and not (data / f"{name}.npz").exists()
     tr = T.Transitions.from_ogbench(train)
     assert tr.n_episodes == 6 and tr.action_dim == 2 and len(T.Transitions.from_ogbench(val))
     assert job.main(args) == 0

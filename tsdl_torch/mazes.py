@@ -27,6 +27,7 @@ The geometry, as measured in the environment (``pointmaze-*-v0``, OGBench 1.2.2)
 """
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 import numbers
@@ -36,6 +37,7 @@ import numpy as np
 from numba import get_num_threads, njit, prange
 
 from ._checks import check_choice, check_scalar, check_states
+from .collection import episode_seeds, global_numpy_state
 from .data import Transitions
 
 __all__ = ["ENV_NAMES", "DATASET_TYPES", "STEP_SIZE", "CLEARANCE", "SNAP_TOLERANCE", "RECIPES",
@@ -304,14 +306,6 @@ def oracle_subgoal(env_name, xy, goal_xy):
 # Dataset collection
 # --------------------------------------------------------------------------------------------
 
-def _episode_seeds(seed, episode):
-    """``(agent_rng, global_seed, env_seed, action_space_seed)`` of one episode: a pure
-    function of ``(seed, episode)``, so episodes can be made in any chunks and in any order."""
-    agent_seq, env_seq = np.random.SeedSequence(seed, spawn_key=(episode,)).spawn(2)
-    words = env_seq.generate_state(6)
-    return np.random.default_rng(agent_seq), words[:4], int(words[4]), int(words[5])
-
-
 def collect_dataset(env_name, dataset_type, n_episodes, episode_steps, noise=0.5, seed=0,
                     progress=False, *, first_episode=0):
     """A PointMaze dataset of OGBench's noisy BFS oracle, by OGBench's protocol.
@@ -333,10 +327,11 @@ def collect_dataset(env_name, dataset_type, n_episodes, episode_steps, noise=0.5
     In the teleport maze the env returns the observation from before a teleport, so, as in
     OGBench's datasets, the jump shows in the transition after the one that entered the pad.
 
-    Seeding: episode ``k`` (``first_episode <= k < first_episode + n_episodes``) draws
-    everything from ``np.random.SeedSequence(seed, spawn_key=(k,))``: one child for the oracle's
-    cells and noise, one that seeds numpy's global generator (the env draws its position noise
-    and teleports from ``np.random``) and the env's own generators. An episode is thus a pure
+    Seeding (:func:`tsdl_torch.collection.episode_seeds`): episode ``k`` (``first_episode <= k <
+    first_episode + n_episodes``) draws everything from ``np.random.SeedSequence(seed,
+    spawn_key=(k,))``: one child for the oracle's cells and noise, one that seeds numpy's global
+    generator (the env draws its position noise and teleports from ``np.random``) and the env's
+    own generators. An episode is thus a pure
     function of the arguments and its index: chunks made with ``first_episode`` and
     concatenated equal one call (a long collection can be resumed). The caller's global numpy
     state is restored on return.
@@ -392,14 +387,13 @@ def collect_dataset(env_name, dataset_type, n_episodes, episode_steps, noise=0.5
     truncated = np.zeros(n, bool)
     episodes = np.repeat(np.arange(first_episode, first_episode + n_episodes), episode_steps)
 
-    saved = np.random.get_state()
-    env = gymnasium.make(env_name, terminate_at_goal=False, max_episode_steps=episode_steps)
-    try:
+    with global_numpy_state(), contextlib.closing(gymnasium.make(
+            env_name, terminate_at_goal=False, max_episode_steps=episode_steps)) as env:
         u = env.unwrapped
         row = 0
         for k in tqdm(range(first_episode, first_episode + n_episodes), disable=not progress,
                       desc=f"collect {env_name} {dataset_type}", leave=False):
-            rng, global_seed, env_seed, space_seed = _episode_seeds(seed, k)
+            rng, global_seed, env_seed, space_seed = episode_seeds(seed, k)
             np.random.seed(global_seed)
             u.action_space.seed(space_seed)
             init = free[rng.integers(len(free))]
@@ -428,9 +422,6 @@ def collect_dataset(env_name, dataset_type, n_episodes, episode_steps, noise=0.5
                 raise RuntimeError(f"episode {k} of {env_name} ended after "
                                    f"{row - (k - first_episode) * episode_steps} steps, not "
                                    f"{episode_steps}")
-    finally:
-        env.close()
-        np.random.set_state(saved)
     return Transitions(obs, act, np.zeros(n), nxt, np.zeros(n, bool), truncated,
                        episodes=episodes)
 

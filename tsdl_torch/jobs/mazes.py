@@ -4,8 +4,10 @@ every distance measured against the true steps.
 Stages (``stages=``), each resumable: a finished stage's output is reused by the next run.
 
 * ``data``: the dataset by OGBench's protocol (:func:`tsdl_torch.mazes.collect_dataset`), made
-  in seeded chunks of episodes under ``<data_dir>/<dataset>/`` and written in OGBench's layout
-  as ``<data_dir>/<dataset>.npz`` with its ``-val.npz`` (a tenth more episodes, other seeds).
+  in seeded chunks of episodes under ``<data_dir>/<stem>/`` and written in OGBench's layout as
+  ``<data_dir>/<stem>.npz`` with its ``-val.npz`` (a tenth more episodes, other seeds); the
+  stem is OGBench's dataset name, with suffixes for another seed, size or noise
+  (:func:`dataset_files`).
 * ``graph``: the TSDL graph (Algorithm 1, ``epsilon`` in raw xy units) -> ``graph.pt``; a
   saved graph of another ``epsilon`` or ``n_neighbors`` than the config's is refused.
 * ``neural``: a QuasimetricDistance fitted to it (resumable, ``checkpoint.pt``) -> ``model.pt``.
@@ -23,13 +25,13 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import os
 import resource
 import time
 from pathlib import Path
 
 import numpy as np
 
+from .. import collection
 from .._io import atomic_path, write_json
 from .._threads import set_threads
 from ..checkpoint import load
@@ -45,11 +47,6 @@ from .runlog import Run
 STAGES = ("data", "graph", "neural", "evaluate")
 #: A pair is near when its true distance is at most two cells (in steps).
 NEAR_CELLS = 2
-
-
-def data_dir(cfg):
-    """``cfg.data_dir``, else ``$TSDL_DATA_DIR``, else ``./data``."""
-    return Path(cfg.data_dir or os.environ.get("TSDL_DATA_DIR") or "data")
 
 
 # -- stage bookkeeping -----------------------------------------------------------------------
@@ -93,54 +90,41 @@ class Stages:
 
 
 # -- data --------------------------------------------------------------------------------------
+#: OGBench's noise of the maze oracle (``generate_locomaze.py``); another one keys the file.
+RECIPE_NOISE = 0.5
+
+
 def dataset_files(cfg):
-    """``(name, training file, validation file, chunk folder)`` of the config's dataset: OGBench's
-    file names for seed 0, ``<name>-seed<s>`` for another seed (and any recipe change leaves
-    the name alone: a new data_dir keeps them apart)."""
+    """``(name, training file, validation file, chunk folder)`` of the config's dataset, keyed
+    by what changes it (:func:`tsdl_torch.collection.dataset_stem`): OGBench's file names for
+    its recipe at seed 0, ``<name>-seed<s>`` for another seed, ``<name>-<n>x<steps>`` for
+    another size, ``-noise<x>`` for another noise."""
     from .. import mazes
     name = mazes.dataset_name(cfg.env, cfg.dataset_type)
-    stem = name if cfg.seed == 0 else f"{name}-seed{cfg.seed}"
-    root = data_dir(cfg)
+    stem = collection.dataset_stem(name, cfg.seed, episodes_of(cfg),
+                                   mazes.recipe(cfg.env, cfg.dataset_type), cfg.noise,
+                                   RECIPE_NOISE)
+    root = collection.data_dir(cfg.data_dir)
     return name, root / f"{stem}.npz", root / f"{stem}-val.npz", root / stem
 
 
 def make_dataset(cfg, progress=False):
     """The dataset of ``cfg`` in OGBench's layout, made (or finished) in chunks of
-    ``cfg.chunk_episodes`` episodes; returns the path of the training file."""
+    ``cfg.chunk_episodes`` episodes (:func:`tsdl_torch.collection.make_dataset`); returns the
+    path of the training file."""
     from .. import mazes
     n_episodes, steps = episodes_of(cfg)
-    name, train, val, chunks = dataset_files(cfg)
-    if train.exists() and val.exists():
-        return train
-    chunks.mkdir(parents=True, exist_ok=True)
-    n_val = max(1, n_episodes // 10)
-    parts = {"train": [], "val": []}
-    for split, first, count in (("train", 0, n_episodes), ("val", n_episodes, n_val)):
-        for start in range(first, first + count, cfg.chunk_episodes):
-            stop = min(first + count, start + cfg.chunk_episodes)
-            path = chunks / f"{split}_{start:06d}_{stop:06d}.npz"
-            if not path.exists():  # a chunk is a pure function of (seed, its episodes)
-                mazes.collect_dataset(cfg.env, cfg.dataset_type, stop - start, steps,
-                                      noise=cfg.noise, seed=cfg.seed, first_episode=start,
-                                      progress=progress).save(path)
-            parts[split].append(path)
-    for split, path in (("train", train), ("val", val)):
-        batches = [Transitions.load(p) for p in parts[split]]
-        _concatenate(batches).to_ogbench(path)
-    return train
+    _, train, _, chunks = dataset_files(cfg)
+    kwargs = dict(env_name=cfg.env, dataset_type=cfg.dataset_type, episode_steps=steps,
+                  noise=cfg.noise, seed=cfg.seed)
+    return collection.make_dataset(mazes.collect_dataset, kwargs, n_episodes, train.parent,
+                                   chunks.name, cfg.chunk_episodes, progress=progress)[0]
 
 
 def episodes_of(cfg):
     from .. import mazes
     n, steps = mazes.recipe(cfg.env, cfg.dataset_type)
     return cfg.n_episodes or n, cfg.episode_steps or steps
-
-
-def _concatenate(batches):
-    fields = ("observations", "actions", "rewards", "next_observations", "terminated",
-              "truncated", "episodes")
-    cat = {f: np.concatenate([getattr(b, f) for b in batches]) for f in fields}
-    return Transitions(**cat)
 
 
 def subsample(tr, fraction, seed):
