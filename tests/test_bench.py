@@ -18,6 +18,8 @@ BENCHES = {
                      "steps=30", "eval_every=15", "eval_sources=20"],
                     ["median_rel_error", "landmark extension", '"pool_recall"',
                      '"ms_per_query"', "written"]),
+    "manipulation_collection": (["--envs", "puzzle-3x3-v0", "--episodes", "1", "--steps", "30"],
+                                ["puzzle-3x3-play-v0", "min/core/100k"]),
     "maze_epsilon": (["--data", "{tmp}/maze.npz", "--epsilons", "0.1", "0.2", "--sources", "3",
                       "--targets", "30"], ["edges/node", "dataset: spearman"]),
     "quasimetric_step": (["--repeat", "1", "--episodes", "5"],

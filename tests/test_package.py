@@ -86,7 +86,7 @@ def test_import_pulls_in_no_optional_dependency():
     """Not the core, nor the modules that use an extra only when called (one fresh
     interpreter for all of them)."""
     code = ("import sys, tsdl_torch, tsdl_torch.jobs, tsdl_torch.experiments, "
-            "tsdl_torch.formats, tsdl_torch.mazes; "
+            "tsdl_torch.formats, tsdl_torch.mazes, tsdl_torch.manipulation; "
             "print(sorted(m for m in ('stable_baselines3', 'sb3_contrib', 'matplotlib', 'ray', "
             "'ogbench', 'minari', 'mujoco', 'h5py', 'Box2D', 'pygame') if m in sys.modules))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT)

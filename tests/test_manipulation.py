@@ -1,0 +1,132 @@
+"""OGBench's manipulation environments: datasets by OGBench's protocol."""
+import numpy as np
+import pytest
+
+import tsdl_torch as T
+from tsdl_torch import manipulation as M
+
+pytest.importorskip("ogbench")
+pytestmark = pytest.mark.filterwarnings("ignore::UserWarning:gymnasium.*")
+
+CUBE, PUZZLE, PUZZLE4, SCENE = "cube-single-v0", "puzzle-3x3-v0", "puzzle-4x4-v0", "scene-v0"
+CENTER = np.array([0.425, 0.0, 0.0])  # the envs' observations: (xyz - CENTER) * 10
+
+
+def chains(tr):
+    same = tr.episodes[1:] == tr.episodes[:-1]
+    pairs = [(tr.observations, tr.next_observations)]
+    pairs += [(tr.infos[k], tr.next_infos[k]) for k in tr.infos]
+    return all(np.array_equal(nxt[:-1][same], now[1:][same]) for now, nxt in pairs)
+
+
+# ---------------------------------------------------------------- collect_dataset
+
+
+@pytest.mark.parametrize("env_name,dataset_type,dim,keys", [
+    (CUBE, "play", 28, ["qpos", "qvel"]),
+    (PUZZLE, "noisy", 55, ["button_states", "qpos", "qvel"]),
+    (SCENE, "play", 40, ["button_states", "qpos", "qvel"]),
+])
+def test_collect_dataset(env_name, dataset_type, dim, keys):
+    n_ep, steps = 2, 50
+    d = M.collect_dataset(env_name, dataset_type, n_ep, steps, seed=4)
+    n = n_ep * steps
+    assert len(d) == n and d.state_dim == dim and d.actions.shape == (n, 5)
+    assert np.abs(d.actions).max() <= 1.0 and sorted(d.infos) == keys
+    np.testing.assert_array_equal(d.episodes, np.repeat(np.arange(n_ep), steps))
+    last = np.zeros(n, bool)
+    last[steps - 1::steps] = True
+    np.testing.assert_array_equal(d.truncated, last)
+    assert not d.terminated.any() and (d.rewards == 0).all() and chains(d)
+    if env_name == CUBE:  # qpos holds the cube where the observation shows it
+        np.testing.assert_allclose(d.observations[:, 19:22] / 10 + CENTER,
+                                   d.infos["qpos"][:, 14:17], atol=1e-12)
+    if env_name == PUZZLE:  # each button's state-1 one-hot at feature 20 + 4 i
+        np.testing.assert_array_equal(d.observations[:, 20::4], d.infos["button_states"])
+        assert (d.infos["button_states"] != d.next_infos["button_states"]).any()  # presses
+
+
+def test_collect_dataset_seeding_and_chunks():
+    np.random.seed(1234)
+    before = np.random.get_state()[1].copy()
+    a = M.collect_dataset(PUZZLE, "noisy", 3, 20, seed=7)
+    np.testing.assert_array_equal(np.random.get_state()[1], before)  # the caller's stream
+    np.random.seed(99)  # the data does not depend on the caller's global state
+    b = M.collect_dataset(PUZZLE, "noisy", 3, 20, seed=7)
+    c = M.collect_dataset(PUZZLE, "noisy", 1, 20, seed=8)
+    # a chunk made with first_episode is those episodes of one call
+    part = M.collect_dataset(PUZZLE, "noisy", 2, 20, seed=7, first_episode=1)
+    for x, rows in ((b, slice(None)), (part, slice(20, None))):
+        for f in ("observations", "actions", "next_observations", "episodes"):
+            np.testing.assert_array_equal(getattr(a, f)[rows], getattr(x, f), err_msg=f)
+        for k in a.infos:
+            np.testing.assert_array_equal(a.next_infos[k][rows], x.next_infos[k], err_msg=k)
+    assert not np.allclose(a.observations[:20], c.observations)
+
+
+@pytest.mark.slow  # two spawned workers import torch and mujoco (~20 s on 2 cores)
+def test_collect_dataset_workers_do_not_change_the_data():
+    a = M.collect_dataset(CUBE, "noisy", 3, 20, seed=2)
+    b = M.collect_dataset(CUBE, "noisy", 3, 20, seed=2, workers=2)
+    for f in ("observations", "actions", "next_observations", "episodes"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def test_ogbench_files_keep_qpos_and_button_states(tmp_path):
+    train, val = M.make_dataset(PUZZLE, "play", 2, 20, seed=3, data_dir=tmp_path)
+    assert train.name == "puzzle-3x3-play-v0-2x20-seed3.npz"  # keyed: not the recipe
+    assert val.name == "puzzle-3x3-play-v0-2x20-seed3-val.npz"
+    with np.load(train) as z:
+        assert sorted(z.files) == ["actions", "button_states", "observations", "qpos", "qvel",
+                                   "terminals"]
+        assert z["observations"].shape == (2 * 21, 55) and z["button_states"].shape == (42, 9)
+    tr = T.Transitions.from_ogbench(train)
+    np.testing.assert_array_equal(tr.observations,
+                                  M.collect_dataset(PUZZLE, "play", 2, 20, seed=3).observations)
+    assert T.Transitions.from_ogbench(val).n_episodes == 1
+
+
+def test_recipes_and_names():
+    assert M.dataset_name(CUBE, "play") == "cube-single-play-v0"
+    for e in (CUBE, "cube-double-v0", SCENE, PUZZLE, PUZZLE4):
+        for t in M.DATASET_TYPES:
+            assert M.recipe(e, t) == (1000, 1001) == M.RECIPES[M.dataset_name(e, t)]
+    assert M.recipe("cube-triple-v0", "play") == (3000, 1001)
+    assert M.recipe("puzzle-4x6-v0", "noisy") == (5000, 1001)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(env_name="cube-huge-v0"), r"env_name must be one of \['cube-double-v0', "),
+    (dict(dataset_type="navigate"), r"dataset_type must be one of \['noisy', 'play'\]"),
+    (dict(n_episodes=0), "n_episodes must be >= 1; got 0"),
+    (dict(episode_steps=1), "episode_steps must be >= 2; got 1"),
+    (dict(noise=-0.1), "noise must be >= 0; got -0.1"),
+    (dict(seed=-1), "seed must be >= 0"),
+    (dict(first_episode=-2), "first_episode must be >= 0"),
+    (dict(workers=0), "workers must be >= 1"),
+    (dict(backend="dask"), "backend must be one of"),
+])
+def test_collect_dataset_bad_arguments(kwargs, match):
+    args = dict(env_name=CUBE, dataset_type="play", n_episodes=1, episode_steps=10)
+    args.update(kwargs)
+    with pytest.raises(ValueError, match=match):
+        M.collect_dataset(**args)
+
+
+def test_scene_retries_an_unhealthy_episode_deterministically(monkeypatch):
+    assert M._healthy(np.zeros((3, 25)))
+    for xyz, ok in (((0.4, 0.29, 0.02), False), ((0.33, -0.32, 0.07), True),
+                    ((0.33, -0.32, 0.02), False)):
+        qpos = np.zeros((3, 25))
+        qpos[1, 14:17] = xyz
+        assert M._healthy(qpos) == ok
+    plain = M.collect_dataset(SCENE, "play", 2, 20, seed=1)
+    bad = plain.infos["qpos"][20].copy()  # episode 1's first state: call it unhealthy
+    monkeypatch.setattr(M, "_healthy", lambda qpos: not np.array_equal(qpos[0], bad))
+    a = M.collect_dataset(SCENE, "play", 2, 20, seed=1)
+    b = M.collect_dataset(SCENE, "play", 1, 20, seed=1, first_episode=1)
+    np.testing.assert_array_equal(a.observations[:20], plain.observations[:20])
+    assert not np.allclose(a.observations[20:], plain.observations[20:])  # made again
+    np.testing.assert_array_equal(a.observations[20:], b.observations)  # from its own seeds
+    np.testing.assert_array_equal(a.episodes, plain.episodes)
+

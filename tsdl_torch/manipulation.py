@@ -1,0 +1,336 @@
+"""OGBench's manipulation environments: datasets by OGBench's protocol.
+
+* :func:`collect_dataset` and :func:`make_dataset`: a play or noisy dataset of OGBench's
+  oracles, as ``data_gen_scripts/generate_manipspace.py`` and ``commands.sh`` collect it, with
+  the seeding, chunks and workers of :mod:`tsdl_torch.collection`.
+
+The environments (OGBench 1.2.2, ``ogbench.manipspace``): a UR5e arm with a gripper, 5-D
+actions in ``[-1, 1]`` (relative effector position, yaw and gripper opening), one step 0.05 s.
+Observations begin with the arm's 19 features (joint positions and velocities, effector
+position, yaw as cos / sin, gripper opening and contact); then per cube its position, quaternion
+and yaw (9); per puzzle button its state one-hot, position and velocity (4); scene holds a
+cube, two buttons, a drawer and a window (40). ``ogbench`` and ``mujoco`` are imported only
+inside the functions that need an environment.
+"""
+from __future__ import annotations
+
+import contextlib
+import itertools
+import numbers
+
+import numpy as np
+
+from . import collection
+from ._checks import check_choice, check_scalar
+from .data import Transitions
+
+__all__ = ["ENV_NAMES", "DATASET_TYPES", "RECIPES", "NOISE",
+           "NOISE_SMOOTHING", "MIN_NORM", "P_RANDOM_ACTION", "collect_dataset", "make_dataset",
+           "dataset_name", "recipe"]
+
+_FAMILY = {"cube-single-v0": "cube", "cube-double-v0": "cube", "cube-triple-v0": "cube",
+           "cube-quadruple-v0": "cube", "scene-v0": "scene", "puzzle-3x3-v0": "puzzle",
+           "puzzle-4x4-v0": "puzzle", "puzzle-4x5-v0": "puzzle", "puzzle-4x6-v0": "puzzle"}
+ENV_NAMES = tuple(_FAMILY)
+DATASET_TYPES = ("play", "noisy")
+
+#: The action noise of OGBench's datasets (``--noise``): the plan oracles' correlated noise
+#: (play), the largest per-episode Gaussian noise ``xi`` of the Markov oracles (noisy).
+NOISE = 0.1
+#: The plan oracles' noise smoothing (a Gaussian filter over time, in steps).
+NOISE_SMOOTHING = 0.5
+#: The Markov oracles' smallest relative move.
+MIN_NORM = 0.4
+#: The noisy datasets' probability of a uniformly random action, by family (``commands.sh``).
+P_RANDOM_ACTION = {"cube": 0.1, "scene": 0.1, "puzzle": 0.2}
+# The noisy oracles' noise per action dimension, in units of xi (position, yaw, gripper).
+_NOISY_SCALE = np.array([1.0, 1.0, 1.0, 3.0, 10.0])
+# The probability of stacking a cube at a new target, per episode: fixed, or uniform in a range.
+_P_STACK = {"cube-single-v0": 0.0, "cube-double-v0": (0.0, 0.25), "cube-triple-v0": (0.05, 0.35),
+            "cube-quadruple-v0": (0.1, 0.5)}
+_EPISODES = {"cube-triple-v0": 3000, "cube-quadruple-v0": 5000, "puzzle-4x5-v0": 3000,
+             "puzzle-4x6-v0": 5000}  # the others: 1000
+
+
+def _check_env_name(env_name):
+    return check_choice(env_name, "env_name", ENV_NAMES)
+
+
+def dataset_name(env_name, dataset_type):
+    """OGBench's name of a dataset: ``cube-single-v0``, ``play`` -> ``cube-single-play-v0``."""
+    _check_env_name(env_name)
+    check_choice(dataset_type, "dataset_type", DATASET_TYPES)
+    return env_name.replace("-v0", f"-{dataset_type}-v0")
+
+
+#: OGBench's recipe of each published dataset, ``(n_episodes, episode_steps)``: 1000 episodes of
+#: 1001 steps (triple and 4x5: 3000, quadruple and 4x6: 5000), play and noisy alike.
+RECIPES = {dataset_name(e, t): (_EPISODES.get(e, 1000), 1001) for e in ENV_NAMES
+           for t in DATASET_TYPES}
+
+
+def recipe(env_name, dataset_type):
+    """``(n_episodes, episode_steps)`` of OGBench's published dataset."""
+    return RECIPES[dataset_name(env_name, dataset_type)]
+
+
+# --------------------------------------------------------------------------------------------
+# Dataset collection
+# --------------------------------------------------------------------------------------------
+
+def _oracles(env, family, markov, noise):
+    """The oracles of ``generate_manipspace.py``, by the task they serve."""
+    if markov:
+        from ogbench.manipspace.oracles.markov.button_markov import ButtonMarkovOracle
+        from ogbench.manipspace.oracles.markov.cube_markov import CubeMarkovOracle
+        from ogbench.manipspace.oracles.markov.drawer_markov import DrawerMarkovOracle
+        from ogbench.manipspace.oracles.markov.window_markov import WindowMarkovOracle
+        kw = dict(env=env, min_norm=MIN_NORM)
+        if family == "cube":
+            return {"cube": CubeMarkovOracle(**kw)}
+        if family == "scene":
+            # max_step=100 as OGBench passes it (its CubeMarkovOracle.reset sets 200 again)
+            return {"cube": CubeMarkovOracle(max_step=100, **kw),
+                    "button": ButtonMarkovOracle(**kw), "drawer": DrawerMarkovOracle(**kw),
+                    "window": WindowMarkovOracle(**kw)}
+        return {"button": ButtonMarkovOracle(gripper_always_closed=True, **kw)}
+    from ogbench.manipspace.oracles.plan.button_plan import ButtonPlanOracle
+    from ogbench.manipspace.oracles.plan.cube_plan import CubePlanOracle
+    from ogbench.manipspace.oracles.plan.drawer_plan import DrawerPlanOracle
+    from ogbench.manipspace.oracles.plan.window_plan import WindowPlanOracle
+    kw = dict(env=env, noise=noise, noise_smoothing=NOISE_SMOOTHING)
+    if family == "cube":
+        return {"cube": CubePlanOracle(**kw)}
+    if family == "scene":
+        return {"cube": CubePlanOracle(**kw), "button": ButtonPlanOracle(**kw),
+                "drawer": DrawerPlanOracle(**kw), "window": WindowPlanOracle(**kw)}
+    return {"button": ButtonPlanOracle(gripper_always_closed=True, **kw)}
+
+
+def _p_stack(env_name, uniform):
+    """An episode's stacking probability, drawn by ``uniform(low, high)`` where it is drawn
+    (scene and puzzle: 0.5, unused by puzzle)."""
+    p = _P_STACK.get(env_name, 0.5)
+    return uniform(*p) if isinstance(p, tuple) else p
+
+
+def _healthy(qpos):
+    """Scene's check of an episode (``generate_manipspace.py``): the cube never too far right,
+    nor too far left outside the drawer (else a goal image could hide it)."""
+    xyz = qpos[:, 14:17]
+    return not ((xyz[:, 1] >= 0.29).any()
+                or ((xyz[:, 1] <= -0.3) & ((xyz[:, 2] < 0.06) | (xyz[:, 2] > 0.08))).any())
+
+
+_MAX_ATTEMPTS = 100  # scene retries about 1 episode in 100 (OGBench's data); more is a bug
+
+
+def collect_dataset(env_name, dataset_type="play", n_episodes=None, episode_steps=None,
+                    noise=NOISE, seed=0, progress=False, *, first_episode=0, workers=1,
+                    backend="process"):
+    """A manipulation dataset of OGBench's oracles, by OGBench's protocol.
+
+    As ``generate_manipspace.py`` does: the environment is made with
+    ``terminate_at_goal=False``, ``mode='data_collection'`` and
+    ``max_episode_steps=episode_steps``; each episode resets it (random arm pose, objects and
+    target), and whenever the oracle is done a new target is set with
+    ``env.unwrapped.set_new_target(p_stack=...)`` (the stacking probability per episode: single
+    0, double ``U(0, 0.25)``, triple ``U(0.05, 0.35)``, quadruple ``U(0.1, 0.5)``, else 0.5).
+
+    * ``"play"``: the plan oracles, which follow a plan through keyframes with temporally
+      correlated noise (``noise``, smoothing :data:`NOISE_SMOOTHING`).
+    * ``"noisy"``: the Markov oracles (``min_norm`` :data:`MIN_NORM`; scene's cube oracle made
+      with ``max_step=100``) with Gaussian noise of std ``[xi, xi, xi, 3 xi, 10 xi]`` per action
+      dimension, ``xi ~ U(0, noise)`` per episode, and a uniformly random action with
+      probability :data:`P_RANDOM_ACTION` (0.1 cube and scene, 0.2 puzzle).
+
+    Puzzle's oracles keep the gripper closed. Actions are clipped to ``[-1, 1]``. In scene an
+    episode whose cube goes too far right, or too far left outside the drawer, is made again
+    (OGBench's health check), with seeds of its own.
+
+    Seeding (:func:`tsdl_torch.collection.episode_seeds`): episode ``k`` draws everything from
+    ``np.random.SeedSequence(seed, spawn_key=(k,))`` (a retry from ``(k, 1 + attempt)``): it
+    seeds the environment's generator, numpy's global generator (which OGBench's oracles and
+    its script draw from: stacking probability, ``xi``, the noise, whether to act at random)
+    and the generator of the random actions (OGBench draws them from an action space that is
+    never seeded). An episode is a pure function of the arguments and its index: chunks made
+    with ``first_episode``, on any number of workers, equal one call. The caller's global numpy
+    state is restored on return.
+
+    Rows: each episode gives ``episode_steps`` transitions ``(s_t, a_t, s_{t+1})``, as the maze
+    collector does; :meth:`~tsdl_torch.Transitions.to_ogbench` writes the final next state as
+    the episode's terminal row, so a file holds ``episode_steps + 1`` rows per episode. OGBench's
+    own files hold ``episode_steps`` rows per episode (the last action is stored but its next
+    state is not), which give ``episode_steps - 1`` transitions: its 1001-step recipe is 1000
+    transitions an episode, ours 1001.
+
+    Parameters
+    ----------
+    env_name : str
+        One of :data:`ENV_NAMES`.
+    dataset_type : str, default "play"
+        ``"play"`` or ``"noisy"``.
+    n_episodes, episode_steps : int, optional
+        Number of episodes (>= 1) and steps per episode (>= 2, every episode runs to the time
+        limit); default: OGBench's recipe (:data:`RECIPES`: 1000 x 1001 for cube-single,
+        cube-double, scene, puzzle-3x3 and puzzle-4x4).
+    noise : float, default 0.1
+        The plan oracles' noise (play) or the largest ``xi`` (noisy), >= 0.
+    seed : int, default 0
+        Seed, >= 0.
+    progress : bool, default False
+        Show a progress bar over episodes (over chunks with several workers).
+    first_episode : int, default 0
+        Index of the first episode (for chunks), >= 0.
+    workers : int, default 1
+        Make the episodes in that many chunks at once, on spawned processes or on Ray
+        (:func:`tsdl_torch.collection.collect_chunks`); the data does not change.
+    backend : str, default "process"
+        ``"process"`` or ``"ray"`` (the ``[ray]`` extra).
+
+    Returns
+    -------
+    Transitions
+        ``n_episodes * episode_steps`` transitions. Observations are the environment's state
+        vectors (cube-single 28, cube-double 37, scene 40, puzzle-3x3 55, puzzle-4x4 83
+        features); actions are continuous rows of shape ``(n, 5)`` in ``[-1, 1]``; rewards are
+        zero; ``terminated`` is False and ``truncated`` True on each episode's last transition;
+        ``episodes`` holds the episode indices. ``infos`` / ``next_infos`` hold OGBench's
+        ``qpos`` and ``qvel`` (float64) and, for scene and puzzle, ``button_states`` (int64) of
+        ``s_t`` / ``s_{t+1}``, which ``to_ogbench`` writes as the file's keys of those names.
+
+    Measured on the 2-core machine beside another job (one core each): see docs/manipulation.md.
+    """
+    _check_env_name(env_name)
+    check_choice(dataset_type, "dataset_type", DATASET_TYPES)
+    n_default, steps_default = recipe(env_name, dataset_type)
+    n_episodes = n_default if n_episodes is None else n_episodes
+    episode_steps = steps_default if episode_steps is None else episode_steps
+    check_scalar(n_episodes, "n_episodes", numbers.Integral, low=1)
+    check_scalar(episode_steps, "episode_steps", numbers.Integral, low=2)
+    check_scalar(noise, "noise", numbers.Real, low=0)
+    check_scalar(seed, "seed", numbers.Integral, low=0)
+    check_scalar(first_episode, "first_episode", numbers.Integral, low=0)
+    check_scalar(workers, "workers", numbers.Integral, low=1)
+    check_choice(backend, "backend", collection.BACKENDS)
+    if workers > 1 or backend != "process":
+        kwargs = dict(env_name=env_name, dataset_type=dataset_type, episode_steps=episode_steps,
+                      noise=noise, seed=seed)
+        return collection.collect_episodes(collect_dataset, kwargs, n_episodes, first_episode,
+                                           workers, backend, progress=progress)
+    return _collect(env_name, dataset_type, n_episodes, episode_steps, noise, seed, progress,
+                    first_episode)
+
+
+def _collect(env_name, dataset_type, n_episodes, episode_steps, noise, seed, progress,
+             first_episode):
+    import gymnasium
+    import ogbench  # noqa: F401  (registers the manipulation ids)
+    from tqdm.auto import tqdm
+
+    family = _FAMILY[env_name]
+    markov = dataset_type == "noisy"
+    p_random = P_RANDOM_ACTION[family] if markov else 0.0
+    n = n_episodes * episode_steps
+    cols = None  # allocated at the first reset, when the sizes are known
+    truncated = np.zeros(n, bool)
+    episodes = np.repeat(np.arange(first_episode, first_episode + n_episodes), episode_steps)
+    with collection.global_numpy_state(), contextlib.closing(gymnasium.make(
+            env_name, terminate_at_goal=False, mode="data_collection",
+            max_episode_steps=episode_steps)) as env:
+        u = env.unwrapped
+        has_buttons = hasattr(u, "_cur_button_states")  # as OGBench decides to keep them
+        agents = _oracles(env, family, markov, noise)
+        for k in tqdm(range(first_episode, first_episode + n_episodes), disable=not progress,
+                      desc=f"collect {env_name} {dataset_type}", leave=False):
+            base = (k - first_episode) * episode_steps
+            for attempt in itertools.count():
+                if attempt == _MAX_ATTEMPTS:
+                    raise RuntimeError(f"episode {k} of {env_name} failed scene's health check "
+                                       f"{_MAX_ATTEMPTS} times")
+                rng, global_seed, env_seed, _ = collection.episode_seeds(seed, k, attempt)
+                np.random.seed(global_seed)
+                ob, info = env.reset(seed=env_seed)
+                if cols is None:
+                    cols = _columns(n, ob, info, has_buttons)
+                p_stack = _p_stack(env_name, np.random.uniform)  # as OGBench's script draws
+                if markov:
+                    xi = np.random.uniform(0, noise)
+                agent = agents[info["privileged/target_task"]]
+                agent.reset(ob, info)
+                for row in range(base, base + episode_steps):
+                    if np.random.rand() < p_random:
+                        # OGBench's env.action_space.sample(): uniform, float32
+                        action = rng.uniform(-1.0, 1.0, 5).astype(np.float32)
+                    else:
+                        action = np.array(agent.select_action(ob, info))
+                        if markov:
+                            action = action + np.random.normal(0, xi * _NOISY_SCALE,
+                                                               action.shape)
+                    action = np.clip(action, -1, 1)
+                    next_ob, _, term, trunc, info = env.step(action)
+                    if agent.done:
+                        agent_ob, agent_info = u.set_new_target(p_stack=p_stack)
+                        agent = agents[agent_info["privileged/target_task"]]
+                        agent.reset(agent_ob, agent_info)
+                    cols["observations"][row], cols["actions"][row] = ob, action
+                    cols["next_observations"][row] = next_ob
+                    for key in cols["infos"]:
+                        cols["infos"][key][row] = info[f"prev_{key}"]
+                        cols["next_infos"][key][row] = info[key]
+                    truncated[row] = trunc
+                    ob = next_ob
+                    if (term or trunc) != (row == base + episode_steps - 1):
+                        raise RuntimeError(f"episode {k} of {env_name} ended after "
+                                           f"{row - base + 1} steps, not {episode_steps}")
+                if family != "scene" or _healthy(cols["infos"]["qpos"][base:row + 1]):
+                    break
+    return Transitions(cols["observations"], cols["actions"], np.zeros(n),
+                       cols["next_observations"], np.zeros(n, bool), truncated,
+                       episodes=episodes, infos=cols["infos"], next_infos=cols["next_infos"])
+
+
+def _columns(n, ob, info, has_buttons):
+    """Empty arrays of ``n`` rows for the observations, actions and OGBench's extra keys."""
+    keys = {"qpos": np.float64, "qvel": np.float64}
+    if has_buttons:
+        keys["button_states"] = np.int64
+    return dict(observations=np.empty((n, len(ob))), actions=np.empty((n, 5)),
+                next_observations=np.empty((n, len(ob))),
+                **{which: {k: np.empty((n, len(info[k])), dt) for k, dt in keys.items()}
+                   for which in ("infos", "next_infos")})
+
+
+def make_dataset(env_name, dataset_type="play", n_episodes=None, episode_steps=None,
+                 noise=NOISE, seed=0, *, data_dir=None, chunk_episodes=50, workers=1,
+                 backend="process", progress=False):
+    """The dataset of :func:`collect_dataset` as OGBench's files, made in resumable chunks.
+
+    ``<data_dir>/<stem>.npz`` and ``<stem>-val.npz`` (``max(1, n_episodes // 10)`` validation
+    episodes, made after the training episodes), from chunk files of ``chunk_episodes``
+    episodes under ``<data_dir>/<stem>/`` (:func:`tsdl_torch.collection.make_dataset`): a killed
+    collection resumes from its chunks, and existing files are returned as they are. The stem
+    is OGBench's name (``cube-single-play-v0``) for its recipe at seed 0, with
+    ``-<n>x<steps>``, ``-noise<x>`` and ``-seed<s>`` where those differ
+    (:func:`tsdl_torch.collection.dataset_stem`). ``data_dir`` defaults to ``$TSDL_DATA_DIR``,
+    else ``./data``; ``workers`` and ``backend`` as for :func:`collect_dataset`.
+
+    Returns
+    -------
+    train, val : Path
+    """
+    name = dataset_name(env_name, dataset_type)
+    size = recipe(env_name, dataset_type)
+    n_episodes = size[0] if n_episodes is None else n_episodes
+    episode_steps = size[1] if episode_steps is None else episode_steps
+    # the collector checks the rest before a file is written; these decide the file names
+    check_scalar(n_episodes, "n_episodes", numbers.Integral, low=1)
+    check_scalar(episode_steps, "episode_steps", numbers.Integral, low=2)
+    check_scalar(noise, "noise", numbers.Real, low=0)
+    check_scalar(seed, "seed", numbers.Integral, low=0)
+    stem = collection.dataset_stem(name, seed, (n_episodes, episode_steps), size, noise, NOISE)
+    kwargs = dict(env_name=env_name, dataset_type=dataset_type, episode_steps=episode_steps,
+                  noise=noise, seed=seed)
+    return collection.make_dataset(collect_dataset, kwargs, n_episodes,
+                                   collection.data_dir(data_dir), stem, chunk_episodes, workers,
+                                   backend, progress)
