@@ -1,4 +1,4 @@
-"""OGBench's manipulation environments: datasets by OGBench's protocol."""
+"""OGBench's manipulation environments: datasets, Lights Out's fewest presses."""
 import numpy as np
 import pytest
 
@@ -129,4 +129,76 @@ def test_scene_retries_an_unhealthy_episode_deterministically(monkeypatch):
     assert not np.allclose(a.observations[20:], plain.observations[20:])  # made again
     np.testing.assert_array_equal(a.observations[20:], b.observations)  # from its own seeds
     np.testing.assert_array_equal(a.episodes, plain.episodes)
+
+
+# ---------------------------------------------------------------- fewest_presses
+
+
+def observations(configs, rows, cols):
+    """Puzzle observations of button configurations (the arm's part and the motion zero)."""
+    configs = np.atleast_2d(configs)
+    X = np.zeros((len(configs), 19 + 4 * rows * cols))
+    X[:, 19::4] = 1 - configs
+    X[:, 20::4] = configs
+    return X
+
+
+def bfs(source, rows, cols):
+    """Fewest presses from configuration code ``source`` to every code: BFS over configurations,
+    a press toggling the button and its 4 neighbours (written from the rule, not the table)."""
+    n = rows * cols
+    moves = []
+    for i in range(n):
+        r, c = divmod(i, cols)
+        m = 0
+        for rr, cc in ((r, c), (r + 1, c), (r - 1, c), (r, c + 1), (r, c - 1)):
+            if 0 <= rr < rows and 0 <= cc < cols:
+                m |= 1 << (rr * cols + cc)
+        moves.append(m)
+    dist = np.full(1 << n, np.inf)
+    dist[source] = 0
+    frontier = np.array([source])
+    while len(frontier):
+        nxt = np.unique(np.concatenate([frontier ^ m for m in moves]))
+        nxt = nxt[np.isinf(dist[nxt])]
+        dist[nxt] = dist[frontier[0]] + 1
+        frontier = nxt
+    return dist
+
+
+def codes_to_configs(codes, n):
+    return (np.asarray(codes)[:, None] >> np.arange(n)) & 1
+
+
+@pytest.mark.parametrize("env_name,rows,cols", [(PUZZLE, 3, 3), (PUZZLE4, 4, 4)])
+def test_fewest_presses_match_bfs(env_name, rows, cols, rng):
+    n = rows * cols
+    sources = rng.choice(1 << n, 3, replace=False)
+    targets = np.arange(1 << n) if n == 9 else rng.choice(1 << n, 2000, replace=False)
+    got = M.fewest_presses(env_name, observations(codes_to_configs(sources, n), rows, cols),
+                           observations(codes_to_configs(targets, n), rows, cols))
+    want = np.stack([bfs(s, rows, cols)[targets] for s in sources])
+    np.testing.assert_array_equal(got, want)
+    if n == 9:
+        assert np.isfinite(got).all() and got.max() == 9  # invertible: every pattern, <= 9
+    else:  # 4x4: 1 in 16 differences can be pressed at all
+        assert abs(np.isfinite(got).mean() - 1 / 16) < 0.02 and got[np.isfinite(got)].max() <= 16
+
+
+def test_fewest_presses_on_the_envs_own_observations():
+    d = M.collect_dataset(PUZZLE, "play", 1, 40, seed=1)
+    P = M.fewest_presses(PUZZLE, d.observations, d.next_observations)
+    assert P.shape == (40, 40)
+    changed = (d.infos["button_states"] != d.next_infos["button_states"]).any(axis=1)
+    np.testing.assert_array_equal(np.diag(P), changed.astype(float))  # a step: one press or none
+
+
+def test_button_states_refuse_other_observations():
+    X = observations(np.zeros(9, int), 3, 3)
+    with pytest.raises(ValueError, match="X must have 55 features"):
+        M.fewest_presses(PUZZLE, X[:, :-1], X)
+    with pytest.raises(ValueError, match=r"raw observations.*row 0"):
+        M.button_states(PUZZLE, (X - X.mean()) / 2)  # standardised
+    with pytest.raises(ValueError, match=r"env_name must be one of \['puzzle-3x3-v0'"):
+        M.fewest_presses(CUBE, X, X)
 

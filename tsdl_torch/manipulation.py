@@ -1,8 +1,13 @@
-"""OGBench's manipulation environments: datasets by OGBench's protocol.
+"""OGBench's manipulation environments: datasets by OGBench's protocol and Lights Out's fewest
+presses.
+
+Two parts:
 
 * :func:`collect_dataset` and :func:`make_dataset`: a play or noisy dataset of OGBench's
   oracles, as ``data_gen_scripts/generate_manipspace.py`` and ``commands.sh`` collect it, with
   the seeding, chunks and workers of :mod:`tsdl_torch.collection`.
+* :func:`fewest_presses` (and :func:`button_states`): the puzzles' ground truth, the fewest
+  button presses between two configurations.
 
 The environments (OGBench 1.2.2, ``ogbench.manipspace``): a UR5e arm with a gripper, 5-D
 actions in ``[-1, 1]`` (relative effector position, yaw and gripper opening), one step 0.05 s.
@@ -15,23 +20,25 @@ inside the functions that need an environment.
 from __future__ import annotations
 
 import contextlib
+import functools
 import itertools
 import numbers
 
 import numpy as np
 
 from . import collection
-from ._checks import check_choice, check_scalar
+from ._checks import check_choice, check_scalar, check_states
 from .data import Transitions
 
-__all__ = ["ENV_NAMES", "DATASET_TYPES", "RECIPES", "NOISE",
+__all__ = ["ENV_NAMES", "PUZZLE_ENV_NAMES", "DATASET_TYPES", "RECIPES", "NOISE",
            "NOISE_SMOOTHING", "MIN_NORM", "P_RANDOM_ACTION", "collect_dataset", "make_dataset",
-           "dataset_name", "recipe"]
+           "dataset_name", "recipe", "button_states", "fewest_presses"]
 
 _FAMILY = {"cube-single-v0": "cube", "cube-double-v0": "cube", "cube-triple-v0": "cube",
            "cube-quadruple-v0": "cube", "scene-v0": "scene", "puzzle-3x3-v0": "puzzle",
            "puzzle-4x4-v0": "puzzle", "puzzle-4x5-v0": "puzzle", "puzzle-4x6-v0": "puzzle"}
 ENV_NAMES = tuple(_FAMILY)
+PUZZLE_ENV_NAMES = tuple(e for e in ENV_NAMES if _FAMILY[e] == "puzzle")
 DATASET_TYPES = ("play", "noisy")
 
 #: The action noise of OGBench's datasets (``--noise``): the plan oracles' correlated noise
@@ -334,3 +341,117 @@ def make_dataset(env_name, dataset_type="play", n_episodes=None, episode_steps=N
     return collection.make_dataset(collect_dataset, kwargs, n_episodes,
                                    collection.data_dir(data_dir), stem, chunk_episodes, workers,
                                    backend, progress)
+
+
+# --------------------------------------------------------------------------------------------
+# Lights Out: the fewest presses
+# --------------------------------------------------------------------------------------------
+
+_ARM_FEATURES = 19  # the observation's arm part, before the objects'
+
+
+def _grid(env_name):
+    check_choice(env_name, "env_name", PUZZLE_ENV_NAMES)
+    rows, cols = env_name.split("-")[1].split("x")
+    return int(rows), int(cols)
+
+
+def button_states(env_name, X):
+    """The button configuration in puzzle observations.
+
+    Button ``i`` (row ``i // cols``, column ``i % cols``) fills features ``19 + 4 i`` to
+    ``19 + 4 i + 3`` of the observation: its state one-hot, then its position and velocity.
+
+    Parameters
+    ----------
+    env_name : str
+        One of :data:`PUZZLE_ENV_NAMES`.
+    X : float array of shape (n, 19 + 4 * n_buttons)
+        Full observations, as the environment gives them (not standardised).
+
+    Returns
+    -------
+    states : int array of shape (n, n_buttons)
+        0 or 1 per button.
+
+    Raises
+    ------
+    ValueError
+        If a row's one-hot features are not exactly one 1 and one 0 (the message gives it).
+    """
+    rows, cols = _grid(env_name)
+    nb = rows * cols
+    X = check_states(X, "X", dim=_ARM_FEATURES + 4 * nb)
+    onehot = X[:, _ARM_FEATURES:].reshape(len(X), nb, 4)[:, :, :2]
+    bad = ~(((onehot == 0) | (onehot == 1)).all(axis=2) & (onehot.sum(axis=2) == 1)).all(axis=1)
+    if bad.any():
+        row = int(np.argmax(bad))
+        raise ValueError(f"X must hold {env_name}'s raw observations, each button's state "
+                         f"one-hot at features 19 + 4 i and 20 + 4 i; row {row} has "
+                         f"{onehot[row].tolist()} ({int(bad.sum())} such rows)")
+    return onehot[:, :, 1].astype(np.int64)
+
+
+def _press_codes(rows, cols):
+    """Each button's press as a bit mask of the buttons it toggles: itself and its four
+    neighbours in the grid (``PuzzleEnv.post_step``)."""
+    codes = []
+    for r in range(rows):
+        for c in range(cols):
+            code = 0
+            for dr, dc in ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1)):
+                if 0 <= r + dr < rows and 0 <= c + dc < cols:
+                    code |= 1 << ((r + dr) * cols + c + dc)
+            codes.append(code)
+    return codes
+
+
+@functools.lru_cache(maxsize=None)
+def _presses(rows, cols):
+    """The fewest presses that toggle each of the ``2^n`` difference patterns (inf where none
+    does): the smallest set of presses over all ``2^n`` sets of presses, enumerated once (two
+    presses of a button cancel, and presses commute, so a set is a solution)."""
+    patterns = np.zeros(1, np.uint32)
+    weights = np.zeros(1, np.uint8)
+    for code in _press_codes(rows, cols):
+        patterns = np.concatenate([patterns, patterns ^ np.uint32(code)])
+        weights = np.concatenate([weights, weights + 1])
+    table = np.full(1 << (rows * cols), np.inf)
+    np.minimum.at(table, patterns, weights.astype(np.float64))
+    table.flags.writeable = False  # cached: shared by every caller
+    return table
+
+
+def fewest_presses(env_name, X, Y):
+    """The fewest button presses that turn the configuration of each row of ``X`` into that of
+    each row of ``Y``: the puzzles' ground truth (Lights Out).
+
+    A press toggles the button and its four neighbours in the grid (row-major buttons, as
+    ``PuzzleEnv`` numbers them). Presses commute and two presses of one button cancel, so the
+    answer is the fewest buttons whose toggles add up, over GF(2), to the difference of the two
+    configurations. On 3x3 the press matrix is invertible: one solution. On 4x4 its null space
+    has 16 members: the smallest of those solutions, and only 1 in 16 differences has any
+    (the others are ``inf``). A table over every difference pattern, made once per grid by
+    enumerating all sets of presses (4x4: 65,536), answers each pair by one lookup. The arm's
+    state and the buttons' motion are ignored.
+
+    Parameters
+    ----------
+    env_name : str
+        One of :data:`PUZZLE_ENV_NAMES`.
+    X, Y : float arrays of shape (n, d) and (m, d)
+        Full observations (``d`` = 19 + 4 * buttons: 55 on 3x3, 83 on 4x4).
+
+    Returns
+    -------
+    presses : float array of shape (n, m)
+        Whole numbers, or ``inf``.
+
+    Shape:
+        X: (n, d), Y: (m, d) -> (n, m)
+    """
+    rows, cols = _grid(env_name)
+    weights = 1 << np.arange(rows * cols, dtype=np.int64)
+    cx = button_states(env_name, X) @ weights
+    cy = button_states(env_name, Y) @ weights
+    return _presses(rows, cols)[cx[:, None] ^ cy[None, :]]
