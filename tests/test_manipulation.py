@@ -1,4 +1,4 @@
-"""OGBench's manipulation environments: datasets, Lights Out's fewest presses."""
+"""OGBench's manipulation environments: datasets, Lights Out's fewest presses, validation tasks."""
 import numpy as np
 import pytest
 
@@ -201,4 +201,114 @@ def test_button_states_refuse_other_observations():
         M.button_states(PUZZLE, (X - X.mean()) / 2)  # standardised
     with pytest.raises(ValueError, match=r"env_name must be one of \['puzzle-3x3-v0'"):
         M.fewest_presses(CUBE, X, X)
+
+
+# ---------------------------------------------------------------- validation tasks
+
+
+def reset_to_a_validation_task(env_name, seed):
+    """``(task, env, ob, info)``: the env in evaluation mode (OGBench's own settings), reset to
+    a validation task."""
+    import gymnasium
+    task = M.validation_tasks(env_name, 1, seed=seed)[0]
+    env = gymnasium.make(env_name)
+    return (task, env, *env.reset(options=dict(task_info=task)))
+
+
+@pytest.mark.parametrize("env_name", [CUBE, "cube-double-v0", SCENE, PUZZLE, PUZZLE4])
+def test_validation_tasks_differ_from_the_evaluation_tasks(env_name):
+    tasks = M.validation_tasks(env_name, 30, seed=1)
+    assert len(tasks) == 30
+    assert [t["task_name"] for t in tasks[:2]] == ["validation1", "validation2"]
+    again = M.validation_tasks(env_name, 30, seed=1)
+    other = M.validation_tasks(env_name, 30, seed=2)
+    flat = lambda ts: np.concatenate([np.ravel(v) for t in ts for v in _values(t)])  # noqa
+    np.testing.assert_array_equal(flat(tasks), flat(again))
+    assert not np.array_equal(flat(tasks), flat(other))
+    evals = M.task_infos(env_name)
+    assert len(evals) == 5
+    for t in tasks:
+        for e in evals:  # never both the start and the goal of an evaluation task
+            assert _distance(env_name, t, e) > 0
+        if env_name.startswith("cube"):  # on the table or on a cube, inside the bounds
+            for xyz in (t["init_xyzs"], t["goal_xyzs"]):
+                assert np.all((xyz[:, 0] >= 0.3) & (xyz[:, 0] <= 0.55))
+                assert np.allclose((xyz[:, 2] - 0.02) / 0.04, np.round((xyz[:, 2] - 0.02) / 0.04))
+    if env_name == PUZZLE4:  # every task can be solved, as every evaluation task can
+        for t in tasks + evals:
+            X, Y = (observations(t[k], 4, 4) for k in ("init_button_states", "goal_button_states"))
+            assert 0 < M.fewest_presses(PUZZLE4, X, Y)[0, 0] < np.inf
+
+
+def _values(t):
+    return [v for k, v in sorted(t.items()) if k != "task_name" and not isinstance(v, dict)] + [
+        np.ravel(v) for k, sub in sorted(t.items()) if isinstance(sub, dict)
+        for _, v in sorted(sub.items())]
+
+
+def _distance(env_name, t, e):
+    """How far task ``t`` is from evaluation task ``e``: 0 when every object's start and goal
+    lie within 4 cm (buttons equal)."""
+    if env_name.startswith("puzzle"):
+        return sum(int(np.any(t[k] != e[k])) for k in ("init_button_states", "goal_button_states"))
+    if env_name.startswith("cube"):
+        import itertools
+        n = len(e["init_xyzs"])
+        return min(max(np.linalg.norm(t[k][list(p)] - e[k], axis=1).max() - 0.04
+                       for k in ("init_xyzs", "goal_xyzs"))
+                   for p in itertools.permutations(range(n)))
+    gaps = []
+    for w in ("init", "goal"):
+        gaps.append(np.linalg.norm(t[w]["block_xyzs"] - e[w]["block_xyzs"]) - 0.04)
+        gaps.append(float(np.any(t[w]["button_states"] != e[w]["button_states"])))
+        gaps += [abs(t[w][k] - e[w][k]) - 0.04 for k in ("drawer_pos", "window_pos")]
+    return max(gaps)
+
+
+def test_a_puzzle_validation_task_resets_the_env_to_it():
+    task, env, ob, info = reset_to_a_validation_task(PUZZLE, 3)
+    np.testing.assert_array_equal(M.button_states(PUZZLE, ob[None])[0], task["init_button_states"])
+    np.testing.assert_array_equal(M.button_states(PUZZLE, info["goal"][None])[0],
+                                  task["goal_button_states"])
+    _, _, _, _, info = env.step(np.zeros(5))
+    assert not info["success"]
+    env.unwrapped._cur_button_states = task["goal_button_states"].copy()  # as if solved
+    _, _, _, _, info = env.step(np.zeros(5))
+    assert info["success"]  # scored against the task's goal
+    env.close()
+
+
+def test_a_cube_validation_task_resets_the_env_to_it():
+    task, env, ob, info = reset_to_a_validation_task(CUBE, 3)
+    u = env.unwrapped
+    start = ob[19:22] / 10 + CENTER  # the env adds up to 1 cm of noise to the start
+    assert np.abs(start[:2] - task["init_xyzs"][0, :2]).max() <= 0.0101
+    goal = info["goal"][19:22] / 10 + CENTER  # the goal observation shows the goal's cube
+    assert np.linalg.norm(goal - task["goal_xyzs"][0]) < 0.01
+    _, _, _, _, info = env.step(np.zeros(5))
+    assert not info["success"]
+    qpos, qvel = u._data.qpos.copy(), np.zeros_like(u._data.qvel)
+    qpos[14:17] = task["goal_xyzs"][0]  # the cube put on its goal
+    u.set_state(qpos, qvel)
+    _, _, _, _, info = env.step(np.zeros(5))
+    assert info["success"]
+    env.close()
+
+
+def test_a_scene_validation_task_resets_the_env_to_it():
+    task, env, _, info = reset_to_a_validation_task(SCENE, 5)
+    u = env.unwrapped
+    np.testing.assert_array_equal(u._target_button_states, task["goal"]["button_states"])
+    assert u._target_drawer_pos == task["goal"]["drawer_pos"]
+    assert u._target_window_pos == task["goal"]["window_pos"]
+    goal = info["goal"][19:22] / 10 + CENTER
+    assert np.linalg.norm(goal - task["goal"]["block_xyzs"][0]) < 0.02
+    env.close()
+
+
+def test_validation_tasks_bad_arguments():
+    with pytest.raises(ValueError, match="n must be >= 1"):
+        M.validation_tasks(CUBE, 0)
+    with pytest.raises(ValueError, match="env_name must be one of"):
+        M.validation_tasks("cube-huge-v0", 3)
 

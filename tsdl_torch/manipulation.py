@@ -1,13 +1,15 @@
-"""OGBench's manipulation environments: datasets by OGBench's protocol and Lights Out's fewest
-presses.
+"""OGBench's manipulation environments: datasets by OGBench's protocol, Lights Out's fewest
+presses, and validation tasks.
 
-Two parts:
+Three parts:
 
 * :func:`collect_dataset` and :func:`make_dataset`: a play or noisy dataset of OGBench's
   oracles, as ``data_gen_scripts/generate_manipspace.py`` and ``commands.sh`` collect it, with
   the seeding, chunks and workers of :mod:`tsdl_torch.collection`.
 * :func:`fewest_presses` (and :func:`button_states`): the puzzles' ground truth, the fewest
   button presses between two configurations.
+* :func:`task_infos` and :func:`validation_tasks`: OGBench's five evaluation tasks, and more
+  tasks drawn like them, to choose settings on.
 
 The environments (OGBench 1.2.2, ``ogbench.manipspace``): a UR5e arm with a gripper, 5-D
 actions in ``[-1, 1]`` (relative effector position, yaw and gripper opening), one step 0.05 s.
@@ -20,6 +22,7 @@ inside the functions that need an environment.
 from __future__ import annotations
 
 import contextlib
+import copy
 import functools
 import itertools
 import numbers
@@ -32,7 +35,8 @@ from .data import Transitions
 
 __all__ = ["ENV_NAMES", "PUZZLE_ENV_NAMES", "DATASET_TYPES", "RECIPES", "NOISE",
            "NOISE_SMOOTHING", "MIN_NORM", "P_RANDOM_ACTION", "collect_dataset", "make_dataset",
-           "dataset_name", "recipe", "button_states", "fewest_presses"]
+           "dataset_name", "recipe", "button_states", "fewest_presses", "task_infos",
+           "validation_tasks"]
 
 _FAMILY = {"cube-single-v0": "cube", "cube-double-v0": "cube", "cube-triple-v0": "cube",
            "cube-quadruple-v0": "cube", "scene-v0": "scene", "puzzle-3x3-v0": "puzzle",
@@ -455,3 +459,174 @@ def fewest_presses(env_name, X, Y):
     cx = button_states(env_name, X) @ weights
     cy = button_states(env_name, Y) @ weights
     return _presses(rows, cols)[cx[:, None] ^ cy[None, :]]
+
+
+# --------------------------------------------------------------------------------------------
+# Tasks
+# --------------------------------------------------------------------------------------------
+
+@functools.lru_cache(maxsize=None)
+def _env_facts(env_name):
+    """What one environment instance (evaluation mode) tells about its tasks."""
+    import gymnasium
+    import ogbench  # noqa: F401
+
+    env = gymnasium.make(env_name)
+    try:
+        u = env.unwrapped
+        return dict(tasks=copy.deepcopy(u.task_infos),
+                    object_bounds=np.array(u._object_sampling_bounds, float),
+                    target_bounds=np.array(u._target_sampling_bounds, float),
+                    n_cubes=getattr(u, "_num_cubes", 0))
+    finally:
+        env.close()
+
+
+def task_infos(env_name):
+    """OGBench's five evaluation tasks of an environment (copies of ``env.unwrapped.task_infos``:
+    task ``k`` is ``task_id=k + 1``)."""
+    return copy.deepcopy(_env_facts(_check_env_name(env_name))["tasks"])
+
+
+_CUBE = 0.04  # a cube's side, the height of a stack's step and the env's success radius
+_GAP = 0.06  # cubes side by side at least this far apart: no overlap at any yaw (0.04 * 2^0.5)
+_DRAWER_XYZ = (0.33, -0.356, 0.065986)  # a cube in the closed drawer (scene's tasks 4 and 5)
+_P_PUT_IN_DRAWER = 0.3  # scene's set_new_target puts the cube in the drawer this often
+_DRAWER_POS, _WINDOW_POS = (0.0, -0.16), (0.0, 0.2)  # closed, open
+
+
+def _cubes(rng, n, bounds, p_stack):
+    """``n`` cube positions on the table in ``bounds``, ``_GAP`` apart, each stacked on a top cube
+    with probability ``p_stack`` (``set_new_target``'s rule), in random order."""
+    xyz = np.zeros((n, 3))
+    tops = []
+    for i in range(n):
+        if tops and rng.uniform() < p_stack:
+            below = tops.pop(rng.integers(len(tops)))
+            xyz[i] = xyz[below] + (0.0, 0.0, _CUBE)
+        else:
+            while True:  # the bounds hold far more than four cubes: this ends quickly
+                xy = rng.uniform(bounds[0], bounds[1])
+                if all(np.linalg.norm(xy - xyz[j, :2]) >= _GAP for j in range(i)
+                       if xyz[j, 2] == 0.02):
+                    break
+            xyz[i] = (*xy, 0.02)
+        tops.append(i)
+    return xyz[rng.permutation(n)]
+
+
+def _draw_task(env_name, facts, rng):
+    family = _FAMILY[env_name]
+    if family == "puzzle":
+        rows, cols = _grid(env_name)
+        nb = rows * cols
+        init = rng.integers(0, 2, nb)
+        presses = [c for c, on in zip(_press_codes(rows, cols), rng.integers(0, 2, nb)) if on]
+        toggled = functools.reduce(lambda a, b: a ^ b, presses, 0)
+        goal = init ^ ((toggled >> np.arange(nb)) & 1)  # reachable: the env's puzzle is solvable
+        return dict(init_button_states=init, goal_button_states=goal)
+    if family == "cube":
+        p = _p_stack(env_name, rng.uniform)
+        return dict(init_xyzs=_cubes(rng, facts["n_cubes"], facts["object_bounds"], p),
+                    goal_xyzs=_cubes(rng, facts["n_cubes"], facts["target_bounds"], p))
+    init = dict(block_xyzs=_cubes(rng, 1, facts["object_bounds"], 0.0),
+                button_states=rng.integers(0, 2, 2), drawer_pos=_DRAWER_POS[rng.integers(2)],
+                window_pos=_WINDOW_POS[rng.integers(2)])
+    in_drawer = rng.uniform() < _P_PUT_IN_DRAWER
+    goal = dict(block_xyzs=(np.array([_DRAWER_XYZ]) if in_drawer else
+                            _cubes(rng, 1, facts["target_bounds"], 0.0)),
+                button_states=rng.integers(0, 2, 2),
+                drawer_pos=0.0 if in_drawer else _DRAWER_POS[rng.integers(2)],
+                window_pos=_WINDOW_POS[rng.integers(2)])
+    return dict(init=init, goal=goal)
+
+
+def _near(pairs):
+    """Whether, in one order of the cubes (the env permutes a task's cubes), every cube of each
+    ``(a, b)`` pair of position arrays is within the success radius."""
+    return any(all(np.all(np.linalg.norm(a[list(p)] - b, axis=1) <= _CUBE) for a, b in pairs)
+               for p in itertools.permutations(range(len(pairs[0][0]))))
+
+
+def _scene_match(a, b):
+    """Whether scene configuration ``a`` passes the success test of goal ``b``."""
+    return (_near([(a["block_xyzs"], b["block_xyzs"])])
+            and np.array_equal(a["button_states"], b["button_states"])
+            and abs(a["drawer_pos"] - b["drawer_pos"]) <= _CUBE
+            and abs(a["window_pos"] - b["window_pos"]) <= _CUBE)
+
+
+def _same(env_name, s, t):
+    """Whether tasks ``s`` and ``t`` have the same start and the same goal."""
+    family = _FAMILY[env_name]
+    if family == "puzzle":
+        return all(np.array_equal(s[k], t[k]) for k in ("init_button_states",
+                                                         "goal_button_states"))
+    if family == "cube":
+        return _near([(s["init_xyzs"], t["init_xyzs"]), (s["goal_xyzs"], t["goal_xyzs"])])
+    return _scene_match(s["init"], t["init"]) and _scene_match(s["goal"], t["goal"])
+
+
+def _trivial(env_name, t):
+    """Whether the start already passes the goal's success test."""
+    family = _FAMILY[env_name]
+    if family == "puzzle":
+        return np.array_equal(t["init_button_states"], t["goal_button_states"])
+    if family == "cube":
+        return bool(np.all(np.linalg.norm(t["init_xyzs"] - t["goal_xyzs"], axis=1) <= _CUBE))
+    return _scene_match(t["init"], t["goal"])
+
+
+def validation_tasks(env_name, n, seed=0):
+    """``n`` tasks drawn like the environment's own, none of them one of its five evaluation
+    tasks: to choose settings on without looking at the evaluation tasks.
+
+    Each is a ``task_info`` dict of the form of ``env.unwrapped.task_infos`` (with
+    ``task_name`` ``"validation<i>"``), for ``env.reset(options=dict(task_info=...))`` in
+    evaluation mode (the default ``gymnasium.make(env_name)``): the env places the objects at
+    the start (cubes with its small random offsets and yaw), renders the goal observation
+    ``info["goal"]`` from the goal configuration, and scores ``info["success"]`` against it.
+    The configurations are drawn as the data-collection mode draws starts and targets:
+
+    * cubes: positions uniform over the env's object (start) or target (goal) bounds on the
+      table, at least 6 cm apart, each stacked on a random top cube with the dataset's
+      stacking probability (single 0, double ``U(0, 0.25)``, ...);
+    * scene: the cube as above, or (goal, with probability 0.3 as ``set_new_target`` puts it
+      there) in the closed drawer; the two buttons' states uniform; the drawer and the window
+      closed or open (the ends the env's tasks use);
+    * puzzle: the start uniform over all configurations, the goal the start after a uniform
+      random set of presses (so it can be reached: on 4x4 only 1 in 16 configurations can).
+
+    A task whose start already passes its goal's test is drawn again, and so is one that
+    matches an evaluation task (every object within the success radius, 4 cm, of that task's
+    start and goal: a validation task may share a start or a goal with one, not both) or an
+    earlier validation task.
+
+    Parameters
+    ----------
+    env_name : str
+        One of :data:`ENV_NAMES`.
+    n : int
+        Number of tasks, >= 1.
+    seed : int, default 0
+        Seed, >= 0.
+
+    Returns
+    -------
+    list of dict
+    """
+    _check_env_name(env_name)
+    check_scalar(n, "n", numbers.Integral, low=1)
+    check_scalar(seed, "seed", numbers.Integral, low=0)
+    if env_name == "puzzle-3x3-v0" and n > 512 * 511 - 5:
+        raise ValueError(f"n must be at most {512 * 511 - 5} on {env_name} (its distinct "
+                         f"tasks less the evaluation tasks); got {n}")
+    facts = _env_facts(env_name)
+    rng = np.random.default_rng(seed)
+    out = []
+    while len(out) < n:
+        t = _draw_task(env_name, facts, rng)
+        if _trivial(env_name, t) or any(_same(env_name, t, e) for e in facts["tasks"] + out):
+            continue
+        out.append(dict(task_name=f"validation{len(out) + 1}", **t))
+    return out
