@@ -42,8 +42,9 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     tr = T.Transitions.from_ogbench(train)
     assert tr.n_episodes == 6 and tr.action_dim == 2 and len(T.Transitions.from_ogbench(val))
     assert job.main(args) == 0
-    run = tmp_path / "runs" / f"{name}__mazes__0"
-    m = json.loads((tmp_path / "results" / f"{name}.json").read_text())
+    stem = f"{name}-6x120"  # the config's size: the dataset's file, run folder and results
+    run = tmp_path / "runs" / f"{stem}__mazes__0"
+    m = json.loads((tmp_path / "results" / f"{stem}.json").read_text())
     for fit in ("full", "subsample"):
         for set_name in ("dataset", "novel", "tasks"):
             splits = m[fit][set_name]
@@ -54,7 +55,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert m["subsample_transitions"] < len(tr)
     for stage in ("data", "graph", "neural", "sub_graph", "sub_neural", "exact_dataset"):
         assert m["stages"][stage]["seconds"] >= 0 and m["stages"][stage]["peak_gb"] > 0
-    assert (tmp_path / "results" / f"{name}_field.png").exists()
+    assert (tmp_path / "results" / f"{stem}_field.png").exists()
     # what the goal-reaching job reuses
     assert isinstance(T.load(run / "graph.pt"), T.GraphDistance)
     assert isinstance(T.load(run / "model.pt"), T.QuasimetricDistance)
@@ -63,7 +64,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     before = (run / "model.pt").stat().st_mtime_ns, (run / "graph.pt").stat().st_mtime_ns
     assert job.main(args) == 0
     assert ((run / "model.pt").stat().st_mtime_ns, (run / "graph.pt").stat().st_mtime_ns) == before
-    m2 = json.loads((tmp_path / "results" / f"{name}.json").read_text())
+    m2 = json.loads((tmp_path / "results" / f"{stem}.json").read_text())
     np.testing.assert_equal(m2["full"], m["full"])  # the same pairs, the same distances
     # ... and keeps the records of the stages it reused
     assert m2["stages"]["graph"] == m["stages"]["graph"] and m2["graph"] == m["graph"]
@@ -72,8 +73,8 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     # a run without the subsample and without the run's records (a fresh machine) keeps the
     # results file's subsample
     (run / "metrics.json").unlink()
-    assert job.main(args + ["subsample=0"]) == 0
-    m3 = json.loads((tmp_path / "results" / f"{name}.json").read_text())
+    assert job.main(tiny(tmp_path, subsample=0)) == 0  # a config of its own, not a variant
+    m3 = json.loads((tmp_path / "results" / f"{stem}.json").read_text())
     np.testing.assert_equal(m3["subsample"], m["subsample"])
     assert "sub_graph" in m3["stages"] and "neural" in m3["full"]["novel"]["all"]
     assert m3["stages"]["graph"] == m["stages"]["graph"]  # reused: the earlier record stays
@@ -82,7 +83,8 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     # the goal job reuses them: nothing refitted; per distance a validation and an
     # evaluation row of the library's default policy
     from train import goals
-    assert goals.main(args + ["episodes_per_task=1", "record=1"]) == 0
+    args = tiny(tmp_path, episodes_per_task=1)
+    assert goals.main(args + ["record=1"]) == 0
     assert ((run / "model.pt").stat().st_mtime_ns, (run / "graph.pt").stat().st_mtime_ns) == before
     rows = rows_of(tmp_path / "results" / "goals.csv")
     assert [(r["distance"], r["tasks"], r["n_tasks"]) for r in rows] == [
@@ -93,15 +95,15 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert rows[0]["settings"].startswith("closest k16 kmax1024 h20")  # the graph preset
     assert rows[2]["settings"].startswith("successor k16 kmax16 h50")  # the learned one
     assert "cells:" in rows[0]["detail"] and len(rows[1]["detail"].split()) == 5
-    assert all((tmp_path / "results" / f"{name}_{d}_goals.png").exists()
+    assert all((tmp_path / "results" / f"{stem}_{d}_goals.png").exists()
                for d in ("exact", "neural"))
     out = json.loads((run / "goals" / "goals.json").read_text())
     assert out.keys() == {"exact", "neural"} and out["exact"].keys() == {"validation",
                                                                           "evaluation"}
-    assert goals.main(args + ["episodes_per_task=1", "record=0"]) == 0  # rows replaced
+    assert goals.main(args + ["record=0"]) == 0  # rows replaced
     assert len(rows_of(tmp_path / "results" / "goals.csv")) == 4
     # another seed is the config's own run: rows of their own in results/
-    assert goals.main(args + ["episodes_per_task=1", "record=0", "goal_seed=1",
+    assert goals.main(args + ["record=0", "goal_seed=1",
                               "distances=[exact]"]) == 0
     assert len(rows_of(tmp_path / "results" / "goals.csv")) == 6
     # a variant (another size) writes only into its own run folder, and says where
@@ -114,15 +116,15 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
         ("neural + 40 waypoints", "validation"), ("neural + 40 waypoints", "evaluation")]
     assert rows[0]["settings"].startswith("closest")  # a chain is a graph search
     # the reports of both jobs, from their result files (another dataset seed's too)
-    (tmp_path / "results" / f"{name}-seed2.json").write_text(
-        (tmp_path / "results" / f"{name}.json").read_text())
+    (tmp_path / "results" / f"{stem}-seed2.json").write_text(
+        (tmp_path / "results" / f"{stem}.json").read_text())
     assert job.main(args + ["--report"]) == 0 and goals.main(args + ["--report"]) == 0
     distances = (tmp_path / "results" / "distances.md").read_text()
-    assert f"| {name} | novel |" in distances and "## Cost" in distances
-    assert f"| {name}-seed2 | novel |" in distances
+    assert f"| {stem} | novel |" in distances and "## Cost" in distances
+    assert f"| {stem}-seed2 | novel |" in distances
     report = (tmp_path / "results" / "goals.md").read_text()
     line = next(x for x in report.splitlines() if x.startswith(f"| {name} | exact |"))
-    assert "(1) |" in line and "(2) |" in line and "| 82 |" in line  # 1 validation, 2 seeds
+    assert line.count("(2) |") == 2 and "| 82 |" in line  # two goal seeds of each split
 
 
 def test_a_variant_of_the_config_never_replaces_its_figures(tmp_path, monkeypatch):
@@ -130,7 +132,7 @@ def test_a_variant_of_the_config_never_replaces_its_figures(tmp_path, monkeypatc
     args = tiny(tmp_path) + ["stages=[data,graph]"]
     assert job.main(args) == 0
     name = "pointmaze-medium-navigate-v0"
-    base = tmp_path / "runs" / f"{name}__mazes__0"
+    base = tmp_path / "runs" / f"{name}-6x120__mazes__0"
     # another size: its own dataset file and run folder
     assert job.main(args + ["n_episodes=4"]) == 0
     small = tmp_path / "data" / f"{name}-4x120.npz"
@@ -138,12 +140,12 @@ def test_a_variant_of_the_config_never_replaces_its_figures(tmp_path, monkeypatc
     assert (tmp_path / "runs" / f"{name}-4x120__mazes__0" / "graph.pt").exists()
     # another graph: the same dataset, a run folder of its own
     assert job.main(args + ["epsilon=0.2"]) == 0
-    other = tmp_path / "runs" / f"{name}__mazes__0__epsilon=0.2"
+    other = tmp_path / "runs" / f"{name}-6x120__mazes__0__epsilon=0.2"
     assert T.load(other / "graph.pt").graph.params["epsilon"] == 0.2
     assert T.load(base / "graph.pt").graph.params["epsilon"] == 0.1
     # threads and seeds are no variant: the seed's own folder
     assert job.main(args + ["threads=2", "seed=1"]) == 0
-    assert (tmp_path / "runs" / f"{name}-seed1__mazes__1" / "graph.pt").exists()
+    assert (tmp_path / "runs" / f"{name}-6x120-seed1__mazes__1" / "graph.pt").exists()
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):
@@ -195,7 +197,7 @@ def test_a_killed_maze_job_keeps_the_records_of_its_finished_stages(tmp_path, mo
     monkeypatch.setattr(impl, "network_of", killed)
     with pytest.raises(KeyboardInterrupt):
         job.main(tiny(tmp_path) + ["stages=[data,graph,neural]"])
-    run = tmp_path / "runs" / "pointmaze-medium-navigate-v0__mazes__0"
+    run = tmp_path / "runs" / "pointmaze-medium-navigate-v0-6x120__mazes__0"
     m = json.loads((run / "metrics.json").read_text())
     assert set(m["stages"]) == {"data", "graph"} and m["stages"]["graph"]["seconds"] > 0
     assert m["graph"]["nodes"] > 0 and m["graph"]["epsilon"] == 0.1

@@ -167,7 +167,7 @@ def run_goals(cfg: GoalJobConfig):
                 goal_seconds=res["goal_seconds"]))
     run.metrics.update(dataset=name, results=out)
     if cfg.record:  # one picture per distance, so a run of one leaves the other's alone
-        stem = name if cfg.seed == 0 else f"{name}-seed{cfg.seed}"
+        stem = dataset_files(cfg)[3].name  # the dataset file's stem: size and seed
         for dist_name, rec in records.items():
             fig = trajectory_figure(cfg, {dist_name: rec})
             way = "_waypoints" if _chained(made[dist_name].distance) else ""

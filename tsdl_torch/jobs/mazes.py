@@ -423,7 +423,7 @@ def run_mazes(cfg: MazeJobConfig):
         if results != Path(cfg.results_root):
             print(f"a variant of the config ({variant_of(cfg)}): its results go to {results}, "
                   f"not {cfg.results_root}", flush=True)
-        stem = name if cfg.seed == 0 else f"{name}-seed{cfg.seed}"
+        stem = dataset_files(cfg)[3].name  # the dataset file's stem: size and seed
         fig.savefig(results / f"{stem}_field.png", dpi=90)
         run.writer.add_figure("distance_field", fig, 0)
         for set_name, splits in m["full"].items():
