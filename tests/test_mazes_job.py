@@ -145,7 +145,7 @@ def test_a_variant_of_the_config_never_replaces_its_figures(tmp_path, monkeypatc
     assert T.load(base / "graph.pt").graph.params["epsilon"] == 0.1
     # threads and seeds are no variant: the seed's own folder
     assert job.main(args + ["threads=2", "seed=1"]) == 0
-    assert (tmp_path / "runs" / f"{name}-6x120-seed1__mazes__1" / "graph.pt").exists()
+    assert (tmp_path / "runs" / f"{name}-6x120__mazes__1" / "graph.pt").exists()
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):

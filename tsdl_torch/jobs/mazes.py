@@ -94,6 +94,14 @@ class Stages:
 RECIPE_NOISE = 0.5
 
 
+def _stem(cfg, seed):
+    from .. import mazes
+    name = mazes.dataset_name(cfg.env, cfg.dataset_type)
+    return collection.dataset_stem(name, seed, episodes_of(cfg),
+                                   mazes.recipe(cfg.env, cfg.dataset_type), cfg.noise,
+                                   RECIPE_NOISE)
+
+
 def dataset_files(cfg):
     """``(name, training file, validation file, chunk folder)`` of the config's dataset, keyed
     by what changes it (:func:`tsdl_torch.collection.dataset_stem`): OGBench's file names for
@@ -101,9 +109,7 @@ def dataset_files(cfg):
     another size, ``-noise<x>`` for another noise."""
     from .. import mazes
     name = mazes.dataset_name(cfg.env, cfg.dataset_type)
-    stem = collection.dataset_stem(name, cfg.seed, episodes_of(cfg),
-                                   mazes.recipe(cfg.env, cfg.dataset_type), cfg.noise,
-                                   RECIPE_NOISE)
+    stem = _stem(cfg, cfg.seed)
     root = collection.data_dir(cfg.data_dir)
     return name, root / f"{stem}.npz", root / f"{stem}-val.npz", root / stem
 
@@ -138,16 +144,16 @@ def tag(changes):
 
 
 def run_folder(cfg):
-    """The maze job's run folder for ``cfg``: ``<run_root>/<dataset file stem>__mazes__<seed>``,
-    with the tag of the graph, network and evaluation keys the command line changed (the
-    dataset's own changes are in its stem), or ``run_name``."""
+    """The maze job's run folder for ``cfg``: ``<run_root>/<dataset>__mazes__<seed>``, the
+    dataset's name carrying a size or noise other than the recipe's
+    (``pointmaze-medium-navigate-v0-50x1001__mazes__0``), with the tag of the graph, network
+    and evaluation keys the command line changed, or ``run_name``."""
     from .config import MazeJobConfig
     if cfg.run_name is not None:
         return Path(cfg.run_root) / cfg.run_name
     import dataclasses
     keys = {f.name for f in dataclasses.fields(MazeJobConfig)} - DATASET_KEYS
-    stem = dataset_files(cfg)[3].name
-    return Path(cfg.run_root) / f"{stem}__mazes__{cfg.seed}{tag(variant_of(cfg, keys))}"
+    return Path(cfg.run_root) / f"{_stem(cfg, 0)}__mazes__{cfg.seed}{tag(variant_of(cfg, keys))}"
 
 
 def results_dir(cfg, run_dir):
