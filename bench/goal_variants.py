@@ -36,7 +36,7 @@ from tsdl_torch import mazes
 from tsdl_torch.config import load_config
 from tsdl_torch.jobs.config import GoalJobConfig
 from tsdl_torch.jobs.goals import policies
-from tsdl_torch.jobs.mazes import dataset_files, run_folder
+from tsdl_torch.jobs.datasets import dataset_files, run_folder
 
 KEY = ("dataset", "seed", "distance", "variant", "tasks", "n_tasks", "task_seed", "episodes",
        "goal_seed")

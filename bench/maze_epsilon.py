@@ -23,7 +23,7 @@ import numpy as np
 
 import tsdl_torch as T
 from tsdl_torch import mazes
-from tsdl_torch.jobs.mazes import agreement
+from tsdl_torch.jobs.datasets import agreement
 
 
 def main():

@@ -80,7 +80,7 @@ def test_chunked_dataset_equals_one_call_and_resumes(tmp_path):
 
 def test_a_dataset_of_another_size_does_not_reuse_the_recipes_file(tmp_path):
     from tsdl_torch.jobs.config import MazeJobConfig
-    from tsdl_torch.jobs.mazes import dataset_files, make_dataset
+    from tsdl_torch.jobs.datasets import dataset_files, make_dataset
     name = "pointmaze-medium-navigate-v0"
     for suffix in ("", "-val"):  # a checkout that holds the 1M dataset
         (tmp_path / f"{name}{suffix}.npz").write_bytes(b"the 1M dataset")

@@ -151,7 +151,7 @@ def test_a_variant_of_the_config_never_replaces_its_figures(tmp_path, monkeypatc
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):
     from train import goals
     monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
-    with pytest.raises(ValueError, match="run python -m train.mazes with the same config"):
+    with pytest.raises(ValueError, match="run python -m train.datasets with the same config"):
         goals.main(tiny(tmp_path))
 
 
@@ -166,8 +166,8 @@ def test_maze_job_refuses_a_graph_built_with_another_epsilon(tmp_path, monkeypat
     args = tiny(tmp_path) + ["stages=[data,graph]", "run_name=fixed"]
     assert job.main(args) == 0
     assert job.main(args) == 0  # the same neighbourhood: reused
-    with pytest.raises(ValueError, match=r"built with epsilon=0\.1, n_neighbors=8, but the "
-                                         r"config asks for epsilon=0\.2"):
+    with pytest.raises(ValueError, match=r"built with epsilon=0\.1, n_neighbors=8, standardize=False, "
+                                         r"but the config asks for epsilon=0\.2"):
         job.main(args + ["epsilon=0.2"])
     with pytest.raises(ValueError, match="n_neighbors=4"):
         job.main(args + ["n_neighbors=4"])
@@ -188,7 +188,7 @@ def test_maze_job_refuses_a_network_fitted_with_other_model_options(tmp_path, mo
 
 
 def test_a_killed_maze_job_keeps_the_records_of_its_finished_stages(tmp_path, monkeypatch):
-    from tsdl_torch.jobs import mazes as impl
+    from tsdl_torch.jobs import datasets as impl
     monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
 
     def killed(*args, **kwargs):
@@ -220,3 +220,30 @@ def test_a_maze_config_may_hold_the_goal_jobs_keys(tmp_path):
     with pytest.raises(ValueError, match="unknown config key 'validation_taskz'"):
         path.write_text("validation_taskz: 20\n")
         load_config(MazeJobConfig, path)
+
+
+@pytest.mark.slow  # collects a few manipulation episodes, builds, evaluates, acts
+def test_one_job_serves_a_manipulation_dataset(tmp_path, monkeypatch):
+    from train import goals
+    monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
+    args = tiny(tmp_path, env="cube-single-v0", dataset_type="play", n_episodes=3,
+                episode_steps=60, chunk_episodes=2, epsilon=0.5, pair_sources=3,
+                pair_targets=20, subsample=0, validation_tasks=2, episodes_per_task=1,
+                distances=["exact"])
+    assert job.main(args + ["stages=[data,graph,evaluate]"]) == 0
+    name = "cube-single-play-v0-3x60"
+    run = tmp_path / "runs" / f"{name}__dataset__0"
+    assert T.load(run / "graph.pt").graph.params["standardize"] is True  # the family's
+    m = json.loads((tmp_path / "results" / f"{name}.json").read_text())
+    assert set(m["full"]) == {"dataset", "goals"}  # the cubes' travel as the truth
+    assert set(m["full"]["goals"]) == {"all", "near", "far"}
+    assert goals.main(args + ["record=1"]) == 0
+    rows = rows_of(tmp_path / "results" / "goals.csv")
+    assert [(r["distance"], r["tasks"]) for r in rows] == [("exact", "validation"),
+                                                            ("exact", "evaluation")]
+    assert (tmp_path / "results" / f"{name}_exact_goals.png").exists()
+    before = sorted(p.name for p in (tmp_path / "runs").iterdir())
+    with pytest.raises(ValueError, match=r"dataset_type must be one of \['play', 'noisy'\] "
+                                         r"for cube-single-v0; got 'navigate'"):
+        job.main(tiny(tmp_path, env="cube-single-v0", dataset_type="navigate"))
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == before  # nothing written

@@ -1,15 +1,17 @@
 """The goal-reaching job: ``python -m train.goals --config configs/pointmaze_medium_navigate.yaml``.
 
-Acts toward OGBench's five evaluation goals with a GoalReacher on the exact graph and on the
-neural quasimetric that ``python -m train.mazes`` saved for the same config (nothing is
-refitted), 50 episodes a task, and writes TensorBoard events, ``results/pointmaze/goals.csv``
-and a picture of a few trajectories. ``--report`` writes ``results/pointmaze/goals.md`` (every
-row of goals.csv beside the published methods).
+Acts with the library's default goal policies on the exact graph and on the neural
+quasimetric that ``python -m train.datasets`` saved for the same config (nothing is refitted):
+first on validation tasks (the family's ``validation_tasks``, none an evaluation task), then
+on OGBench's five evaluation tasks, 50 episodes a task; writes TensorBoard events,
+``results/<family>/goals.csv`` and a picture of a few trajectories. ``--report`` writes
+``results/<family>/goals.md`` (every row of goals.csv beside the published methods).
 """
 import sys
 
 from tsdl_torch.config import parse_args
 from tsdl_torch.jobs.config import GoalJobConfig
+from tsdl_torch.jobs.datasets import results_root
 from tsdl_torch.jobs.goals import run_goals, write_report
 
 
@@ -18,7 +20,7 @@ def main(argv=None):
     report = "--report" in argv
     cfg = parse_args(GoalJobConfig, [a for a in argv if a != "--report"], description=__doc__)
     if report:
-        print(write_report(cfg.results_root))
+        print(write_report(results_root(cfg)))
         return 0
     run_goals(cfg)
     return 0

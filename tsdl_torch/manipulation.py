@@ -35,8 +35,9 @@ from .data import Transitions
 
 __all__ = ["ENV_NAMES", "PUZZLE_ENV_NAMES", "DATASET_TYPES", "RECIPES", "NOISE",
            "NOISE_SMOOTHING", "MIN_NORM", "P_RANDOM_ACTION", "collect_dataset", "make_dataset",
-           "dataset_name", "recipe", "button_states", "fewest_presses", "task_infos",
-           "validation_tasks"]
+           "dataset_name", "recipe", "EPSILON", "N_NEIGHBORS", "STANDARDIZE", "graph_settings",
+           "cube_positions", "cube_travel", "object_xy", "button_states", "fewest_presses",
+           "task_infos", "validation_tasks"]
 
 _FAMILY = {"cube-single-v0": "cube", "cube-double-v0": "cube", "cube-triple-v0": "cube",
            "cube-quadruple-v0": "cube", "scene-v0": "scene", "puzzle-3x3-v0": "puzzle",
@@ -348,11 +349,73 @@ def make_dataset(env_name, dataset_type="play", n_episodes=None, episode_steps=N
 
 
 # --------------------------------------------------------------------------------------------
-# Lights Out: the fewest presses
+# The graph, and the cubes' travel
 # --------------------------------------------------------------------------------------------
 
-_ARM_FEATURES = 19  # the observation's arm part, before the objects'
+#: The recommended graph of each environment's 1M-transition datasets (play and noisy), with
+#: :data:`N_NEIGHBORS` and :data:`STANDARDIZE`: epsilon in standardised units (each feature over
+#: its std). Chosen by the sweep of ``bench/manipulation_graph.py`` (docs/manipulation.md).
+EPSILON = {env: 0.5 for env in ENV_NAMES}
+#: The k-nearest rule added to the epsilon-ball: in 28-83 dimensions a ball of radius 0.5
+#: holds about one other state, so the k nearest give the graph its edges.
+N_NEIGHBORS = 8
+#: Standardise the features before the graph's L2 (the arm's joint velocities and the objects'
+#: positions live on different scales).
+STANDARDIZE = True
 
+
+def graph_settings(env_name):
+    """The recommended graph of an environment's datasets, as ``TSDLGraph.build``'s keywords:
+    ``T.TSDLGraph.build(batch, **manipulation.graph_settings(env_name))``."""
+    return dict(epsilon=EPSILON[_check_env_name(env_name)], n_neighbors=N_NEIGHBORS,
+                standardize=STANDARDIZE)
+
+
+_ARM_FEATURES = 19  # the observation's arm part, before the objects'
+# the observation holds positions as (xyz - _CENTER) * _XYZ_SCALE (CubeEnv.compute_observation)
+_CENTER, _XYZ_SCALE = np.array([0.425, 0.0, 0.0]), 10.0
+_EFFECTOR = slice(12, 15)  # the effector's position among the arm's features
+_CUBE_FEATURES = 9  # position, quaternion, yaw as cos / sin
+
+
+def _n_cubes(env_name):
+    return {"cube-single-v0": 1, "cube-double-v0": 2, "cube-triple-v0": 3,
+            "cube-quadruple-v0": 4}[check_choice(env_name, "env_name", tuple(
+                e for e in ENV_NAMES if _FAMILY[e] == "cube"))]
+
+
+def cube_positions(env_name, X):
+    """Each cube's position (metres) in cube observations: ``(n, n_cubes, 3)``."""
+    k = _n_cubes(env_name)
+    X = check_states(X, "X", dim=_ARM_FEATURES + _CUBE_FEATURES * k)
+    cols = _ARM_FEATURES + _CUBE_FEATURES * np.arange(k)[:, None] + np.arange(3)
+    return X[:, cols] / _XYZ_SCALE + _CENTER
+
+
+def cube_travel(env_name, X, Y):
+    """The sum over cubes of the distance (metres) each must travel from its place in a row of
+    ``X`` to its place in a row of ``Y``: a lower bound on the steps between them, at the
+    arm's top speed of 5 cm a step (``action_range``), ignoring the arm's own travel.
+
+    Shape:
+        X: (n, d), Y: (m, d) -> (n, m)
+    """
+    P, Q = cube_positions(env_name, X), cube_positions(env_name, Y)
+    return np.sqrt(((P[:, None] - Q[None]) ** 2).sum(-1)).sum(-1)
+
+
+def object_xy(env_name):
+    """A function from observations ``(n, d)`` to the tracks a picture draws, each ``(n, 2)``
+    xy in metres: every cube's (cube sets), else the effector's (puzzle, scene)."""
+    _check_env_name(env_name)
+    if _FAMILY[env_name] == "cube":
+        return lambda X: list(np.moveaxis(cube_positions(env_name, X)[:, :, :2], 1, 0))
+    return lambda X: (np.asarray(X)[:, _EFFECTOR] / _XYZ_SCALE + _CENTER)[:, :2]
+
+
+# --------------------------------------------------------------------------------------------
+# Lights Out: the fewest presses
+# --------------------------------------------------------------------------------------------
 
 def _grid(env_name):
     check_choice(env_name, "env_name", PUZZLE_ENV_NAMES)

@@ -49,6 +49,8 @@ __all__ = ["ENV_NAMES", "DATASET_TYPES", "STEP_SIZE", "CLEARANCE", "SNAP_TOLERAN
 ENV_NAMES = ("pointmaze-medium-v0", "pointmaze-large-v0", "pointmaze-giant-v0",
              "pointmaze-teleport-v0")
 DATASET_TYPES = ("navigate", "stitch")
+#: the oracle's action noise of OGBench's recipe (generate_locomaze.py)
+NOISE = 0.5
 
 STEP_SIZE = 0.2
 """Largest move per step along each axis (the action box ``[-1, 1]^2`` times 0.2)."""

@@ -16,7 +16,7 @@ import tsdl_torch as T
 from tsdl_torch.config import load_config
 from tsdl_torch.jobs.config import GoalJobConfig
 from tsdl_torch.jobs.goals import policies
-from tsdl_torch.jobs.mazes import dataset_files
+from tsdl_torch.jobs.datasets import dataset_files
 from tsdl_torch.goals import evaluate_goals, GoalReacher
 
 extra = [a for a in sys.argv[4:] if not a.startswith("episodes=")]

@@ -15,7 +15,7 @@ import tsdl_torch as T
 from tsdl_torch import mazes
 from tsdl_torch.config import load_config
 from tsdl_torch.jobs.config import MazeJobConfig
-from tsdl_torch.jobs.mazes import agreement, dataset_files, pair_sets
+from tsdl_torch.jobs.datasets import agreement, dataset_files, pair_sets
 
 
 def main():

@@ -125,33 +125,49 @@ class QuasimetricJobConfig(TrainConfig):
                     fourier_scale=self.fourier_scale)
 
 
+def _env_choices():
+    from .. import manipulation, mazes
+    return tuple(mazes.ENV_NAMES) + tuple(manipulation.ENV_NAMES)
+
+
+def _type_choices():
+    from .. import manipulation, mazes
+    return tuple(mazes.DATASET_TYPES) + tuple(manipulation.DATASET_TYPES)
+
+
 @dataclass
-class MazeJobConfig(QuasimetricJobConfig):
-    """The PointMaze job: an OGBench dataset -> exact graph and neural quasimetric -> every
-    distance against the true steps (tsdl_torch.jobs.mazes).
+class DatasetJobConfig(QuasimetricJobConfig):
+    """The dataset job, for any OGBench dataset: the dataset -> exact graph and neural
+    quasimetric -> every distance against the family's truth (tsdl_torch.jobs.datasets).
 
     The training keys are TrainConfig's and the model keys QuasimetricDistance's, as in the
     quasimetric job; the keys marked "override" change their default for 1M-state graphs."""
 
-    env: str = _f("pointmaze-medium-v0", "OGBench PointMaze id", choices=(
-        "pointmaze-medium-v0", "pointmaze-large-v0", "pointmaze-giant-v0",
-        "pointmaze-teleport-v0"))
-    dataset_type: str = _f("navigate", "OGBench's recipe: navigate or stitch",
-                           choices=("navigate", "stitch"))
+    env: str = _f("pointmaze-medium-v0", "OGBench environment id: a PointMaze "
+                  "(tsdl_torch.mazes) or a manipulation environment (tsdl_torch.manipulation)",
+                  choices=_env_choices())
+    dataset_type: str = _f("navigate", "OGBench's recipe: navigate or stitch (mazes), play or "
+                           "noisy (manipulation)", choices=_type_choices())
     n_episodes: Optional[int] = _f(None, "episodes (default: OGBench's recipe: navigate 1000, "
-                                   "giant 500, stitch 5000)", low=1)
+                                   "giant 500, stitch 5000; manipulation 1000)", low=1)
     episode_steps: Optional[int] = _f(None, "steps per episode (default: the recipe's: 1001, "
                                       "giant navigate 2001, stitch 201)", low=2)
-    noise: float = _f(0.5, "std of the oracle's Gaussian action noise", low=0)
+    noise: Optional[float] = _f(None, "the oracle's action noise (default: the recipe's: 0.5 "
+                                "a maze's Gaussian std, 0.1 a manipulation oracle's)", low=0)
+    workers: int = _f(1, "processes that collect the dataset's chunks (the data does not "
+                      "depend on it)", low=1)
     seed: int = _f(0, "seed of the dataset, the network and the pair sampling", low=0)
     data_dir: Optional[str] = _f(None, "folder of the datasets (default: $TSDL_DATA_DIR, else "
                                  "./data)")
     chunk_episodes: int = _f(50, "episodes per resumable chunk of the dataset", low=1)
-    epsilon: Optional[float] = _f(None, "radius of the epsilon-neighbourhoods in raw xy units "
-                                  "(default: tsdl_torch.mazes.EPSILON of the maze)", low=0,
+    epsilon: Optional[float] = _f(None, "radius of the epsilon-neighbourhoods (default: the "
+                                  "family's EPSILON of the environment: tsdl_torch.mazes, raw "
+                                  "xy units; tsdl_torch.manipulation, standardised)", low=0,
                                   low_open=True)
     n_neighbors: Optional[int] = _f(None, "k-nearest neighbourhood added to the epsilon-ball "
-                                    "(default: tsdl_torch.mazes.N_NEIGHBORS; 0: none)", low=0)
+                                    "(default: the family's N_NEIGHBORS; 0: none)", low=0)
+    standardize: Optional[bool] = _f(None, "standardise the features before the graph's L2 "
+                                     "(default: the family's: mazes no, manipulation yes)")
     k_landmark: int = _f(default_of(GraphDistance, "k_landmark"),
                          "L2-nearest nodes of a novel position (landmark extension)", low=1)
     stages: list = _f(("data", "graph", "neural", "evaluate"), "stages to run: data alone "
@@ -164,8 +180,10 @@ class MazeJobConfig(QuasimetricJobConfig):
                           "skip)", low=0, high=1)
     subsample_time_limit: float = _f(600.0, "seconds of the subsample's neural fit", low=0,
                                      low_open=True)
-    field_task: int = _f(1, "task whose goal the distance-field image shows", low=1, high=5)
-    results_root: str = _f("results/pointmaze", "folder of the result files and images")
+    field_task: int = _f(1, "task whose goal a maze's distance-field image shows", low=1,
+                         high=5)
+    results_root: Optional[str] = _f(None, "folder of the result files and images (default: "
+                                     "results/<family>: pointmaze, manipulation)")
     # overrides of the trainer's defaults for a million states: a Dijkstra row costs 0.28 s
     # there (giant stitch, one thread), so fewer rows in the evaluation splits, and fewer pool
     # rows replaced at a refresh: 8 of the 256 every 50 steps, about 2.2 s of search per 15 s
@@ -181,21 +199,22 @@ class MazeJobConfig(QuasimetricJobConfig):
     eval_sources: int = _f(50, "override: sources of each held-out split of the fit", low=1)
     threads: int = _f(2, "override: torch and numba threads", low=0)
     dknn_test_episodes: int = _f(0, "unused here (DkNN needs discrete actions)", low=0)
-    run_name: Optional[str] = _f(None, "run folder name (default: <dataset>__mazes__<seed>, "
-                                 "so that running the job again resumes it)")
+    run_name: Optional[str] = _f(None, "run folder name (default: <dataset>__mazes__<seed> "
+                                 "for a maze, <dataset>__dataset__<seed> else, so that running "
+                                 "the job again resumes it)")
 
 
 @dataclass
-class GoalJobConfig(MazeJobConfig):
-    """The goal-reaching job: GoalReacher on the graph and network that the PointMaze job saved
+class GoalJobConfig(DatasetJobConfig):
+    """The goal-reaching job: GoalReacher on the graph and network that the dataset job saved
     for this config, under OGBench's evaluation protocol (tsdl_torch.jobs.goals). It reads the
-    same YAML as ``train.mazes`` and needs its run folder."""
+    same YAML as ``train.datasets`` and needs its run folder."""
 
     distances: list = _f(("exact", "neural"), "distances to act with", choices=(
         "exact", "neural", "l2"))
     episodes_per_task: int = _f(50, "evaluation episodes per task (OGBench: 50)", low=1)
     goal_seed: int = _f(0, "seed of the evaluation and validation episodes", low=0)
-    validation_tasks: int = _f(100, "validation tasks (tsdl_torch.mazes.validation_tasks, "
+    validation_tasks: int = _f(100, "validation tasks (the family's validation_tasks, "
                                "none an evaluation task), run before the evaluation tasks "
                                "(0: none)", low=0)
     validation_episodes: int = _f(1, "episodes per validation task", low=1)
@@ -212,7 +231,9 @@ class GoalJobConfig(MazeJobConfig):
 
 
 
-# train.mazes and train.goals read one YAML: the maze job leaves the goal job's keys to it
-MazeJobConfig.shared_file_keys = tuple(sorted(
+# train.datasets and train.goals read one YAML: the dataset job leaves the goal job's keys to it
+DatasetJobConfig.shared_file_keys = tuple(sorted(
     {f.name for f in dataclasses.fields(GoalJobConfig)}
-    - {f.name for f in dataclasses.fields(MazeJobConfig)}))
+    - {f.name for f in dataclasses.fields(DatasetJobConfig)}))
+#: the dataset job's config under its earlier name
+MazeJobConfig = DatasetJobConfig

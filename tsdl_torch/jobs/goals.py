@@ -1,10 +1,10 @@
-"""The goal-reaching job: GoalReacher with the exact and the neural distance that the PointMaze
-job saved, on OGBench's evaluation tasks.
+"""The goal-reaching job: the library's default goal policies on the exact and the neural
+distance that the dataset job saved, on validation tasks and on OGBench's evaluation tasks.
 
-It reads the PointMaze job's run folder for the same config (``graph.pt``, ``model.pt``, the
-dataset), refitting nothing, and writes ``goals/`` in it (TensorBoard, ``goals.json``, the
-policies), a row per distance in ``results/pointmaze/goals.csv`` and a picture of a few
-trajectories over the maze per distance (``results/pointmaze/<dataset>_<distance>_goals.png``).
+It reads the dataset job's run folder for the same config (``graph.pt``, ``model.pt``, the
+dataset), refitting nothing, and writes ``goals/`` in it (TensorBoard, ``goals.json``), rows in
+``results/<family>/goals.csv`` and a picture of a few trajectories per distance
+(``results/<family>/<dataset>_<distance>_goals.png``: over the maze, or the objects' paths).
 """
 from __future__ import annotations
 
@@ -22,7 +22,8 @@ from ..distances import L2Distance
 from ..goals import GoalReacher, evaluate_goals
 from ..waypoints import WaypointDistance
 from .config import GoalJobConfig
-from .mazes import dataset_files, results_dir, run_folder, saved_network, tag, variant_of
+from .datasets import (dataset_files, family, results_dir, results_root, run_folder,
+                       saved_network, tag, variant_of)
 from .runlog import Run
 
 #: the key of a goals.csv row: the same dataset, policy and distance on the same episodes
@@ -41,8 +42,8 @@ def distances_of(cfg, tr, run_dir):
         else:
             path = run_dir / ("graph.pt" if name == "exact" else "model.pt")
             if not path.exists():
-                raise ValueError(f"the goal job needs {path}: run python -m train.mazes with "
-                                 f"the same config first")
+                raise ValueError(f"the goal job needs {path}: run python -m train.datasets "
+                                 f"with the same config first")
             dist = load(path, device=cfg.device) if name == "exact" else saved_network(path, cfg)
         if name != "exact" and cfg.waypoints:
             dist = WaypointDistance.from_transitions(dist, tr, cfg.waypoints, k=cfg.waypoint_k,
@@ -53,8 +54,8 @@ def distances_of(cfg, tr, run_dir):
 
 def policies(cfg, tr, run_dir):
     """distance name -> the library's default GoalReacher on it."""
-    from .. import mazes
-    return {name: GoalReacher(dist, tr, goal_check=mazes.goal_check(cfg.env))
+    check = family(cfg).goal_check(cfg.env)
+    return {name: GoalReacher(dist, tr, goal_check=check)
             for name, dist in distances_of(cfg, tr, run_dir).items()}
 
 
@@ -71,64 +72,38 @@ def settings_of(policy):
     return " ".join(parts)
 
 
-def trajectory_figure(cfg, records):
-    """A few trajectories per distance over the maze's walls."""
-    from .. import mazes
-    from .._extras import require
-    Figure = require("matplotlib.figure", "the trajectory picture").Figure
-    lay = mazes.maze_layout(cfg.env)
-    h, w = lay.maze_map.shape
-    u = lay.maze_unit
-    extent = (-lay.offset[0] - u / 2, -lay.offset[0] + (w - 0.5) * u,
-              -lay.offset[1] - u / 2, -lay.offset[1] + (h - 0.5) * u)
-    fig = Figure(figsize=(5 * len(records), 5), layout="constrained")
-    axes = np.atleast_1d(fig.subplots(1, len(records)))
-    for ax, (name, trajectories) in zip(axes, records.items()):
-        ax.imshow(lay.maze_map, origin="lower", cmap="Greys", extent=extent, vmin=0, vmax=1.5)
-        for task, paths in sorted(trajectories.items()):
-            for path, goal, success in paths:
-                line, = ax.plot(path[:, 0], path[:, 1], lw=1, alpha=0.8,
-                                ls="-" if success else ":")
-                ax.plot(*path[0], "o", color=line.get_color(), ms=4)
-                ax.plot(*goal, "*", color=line.get_color(), ms=12)
-        ax.set_title(f"{name} (solid: reached, dotted: not)")
-        ax.set_xticks([])
-        ax.set_yticks([])
-    return fig
-
-
 def goal_folder(cfg):
     """``<maze run folder>/goals``, tagged with the goal keys the command line changed."""
     import dataclasses
-    from .config import MazeJobConfig
+    from .config import DatasetJobConfig
     keys = ({f.name for f in dataclasses.fields(GoalJobConfig)}
-            - {f.name for f in dataclasses.fields(MazeJobConfig)})
+            - {f.name for f in dataclasses.fields(DatasetJobConfig)})
     return run_folder(cfg) / f"goals{tag(variant_of(cfg, keys))}"
 
 
 def run_goals(cfg: GoalJobConfig):
     """Evaluate each distance's default GoalReacher on the validation tasks, then on the five
     evaluation tasks; returns {distance: {"validation": result, "evaluation": result}}."""
-    from .. import mazes
     set_threads(cfg.threads)
-    name = mazes.dataset_name(cfg.env, cfg.dataset_type)
+    fam = family(cfg)
+    name = fam.dataset_name(cfg.env, cfg.dataset_type)
     maze_run = run_folder(cfg)
     _, train, _, _ = dataset_files(cfg)
     if not train.exists():
-        raise ValueError(f"the goal job needs the dataset {train}: run python -m train.mazes "
-                         f"with the same config first")
+        raise ValueError(f"the goal job needs the dataset {train}: run python -m "
+                         f"train.datasets with the same config first")
     tr = Transitions.from_ogbench(train)
     made = policies(cfg, tr, maze_run)  # before any file is written: a missing file stops it
-    tasks = (mazes.validation_tasks(cfg.env, cfg.validation_tasks, seed=cfg.task_seed)
+    tasks = (fam.validation_tasks(cfg.env, cfg.validation_tasks, cfg.task_seed)
              if cfg.validation_tasks else None)
     folder = goal_folder(cfg)
     cfg.run_name, cfg.run_root = folder.name, str(folder.parent)
     run = Run(cfg, name, "goals")
     results = results_dir(cfg, run.dir)
     results.mkdir(parents=True, exist_ok=True)
-    if results != Path(cfg.results_root):
+    if results != results_root(cfg):
         print(f"a variant of the config ({variant_of(cfg)}): its results go to {results}, not "
-              f"{cfg.results_root}", flush=True)
+              f"{results_root(cfg)}", flush=True)
     out, records, rows = {}, {}, []
     for dist_name, policy in made.items():
         out[dist_name] = {}
@@ -138,7 +113,8 @@ def run_goals(cfg: GoalJobConfig):
             if split == "validation":
                 res = evaluate_goals(policy, cfg.env, cfg.validation_episodes, cfg.goal_seed,
                                      tasks=tasks, progress=cfg.progress)
-                detail = " ".join(f"{b}: {100 * v:.0f}" for b, v in res["bands"].items())
+                detail = (" ".join(f"{b}: {100 * v:.0f}" for b, v in res["bands"].items())
+                          if "bands" in res else "")
             else:
                 res = evaluate_goals(policy, cfg.env, cfg.episodes_per_task, cfg.goal_seed,
                                      progress=cfg.progress, record=cfg.record)
@@ -169,7 +145,7 @@ def run_goals(cfg: GoalJobConfig):
     if cfg.record:  # one picture per distance, so a run of one leaves the other's alone
         stem = dataset_files(cfg)[3].name  # the dataset file's stem: size and seed
         for dist_name, rec in records.items():
-            fig = trajectory_figure(cfg, {dist_name: rec})
+            fig = fam.trajectory_figure(cfg, {dist_name: rec})
             way = "_waypoints" if _chained(made[dist_name].distance) else ""
             fig.savefig(results / f"{stem}_{dist_name}{way}_goals.png", dpi=80)
             run.writer.add_figure(f"{dist_name}/trajectories", fig, 0)
@@ -201,24 +177,11 @@ def append_rows(path, rows):
             w.writerows(kept + rows)
 
 
-#: Published success rates (%) on the full 1M OGBench datasets, state observations, 8 seeds:
-#: the OGBench paper's reference methods (its Table 2).
-ANCHORS = {
-    "pointmaze-medium-navigate-v0": dict(GCBC=9, GCIVL=63, GCIQL=53, QRL=82, CRL=29, HIQL=79),
-    "pointmaze-large-navigate-v0": dict(GCBC=29, GCIVL=45, GCIQL=34, QRL=86, CRL=39, HIQL=58),
-    "pointmaze-giant-navigate-v0": dict(GCBC=1, GCIVL=0, GCIQL=0, QRL=68, CRL=27, HIQL=46),
-    "pointmaze-teleport-navigate-v0": dict(GCBC=25, GCIVL=45, GCIQL=24, QRL=4, CRL=24, HIQL=18),
-    "pointmaze-medium-stitch-v0": dict(GCBC=23, GCIVL=70, GCIQL=21, QRL=80, CRL=0, HIQL=74),
-    "pointmaze-large-stitch-v0": dict(GCBC=7, GCIVL=12, GCIQL=31, QRL=84, CRL=0, HIQL=13),
-    "pointmaze-giant-stitch-v0": dict(GCBC=0, GCIVL=0, GCIQL=0, QRL=50, CRL=0, HIQL=0),
-    "pointmaze-teleport-stitch-v0": dict(GCBC=31, GCIVL=44, GCIQL=25, QRL=9, CRL=4, HIQL=34),
-}
-
-
 def write_report(results_root):
     """``results_root/goals.md``: per dataset, distance and policy (its settings), the success
     on the validation and on the evaluation tasks, mean over the seeds that ran (dataset seed
     with evaluation seed; their number in brackets), beside the published methods."""
+    from .families import FAMILIES
     root = Path(results_root)
     path = root / "goals.csv"
     if not path.exists():
@@ -229,16 +192,17 @@ def write_report(results_root):
     for r in rows:
         by.setdefault(tuple(r[k] for k in ("dataset", "distance", "policy", "settings")),
                       {}).setdefault(r["tasks"], []).append(r)
-    methods = list(next(iter(ANCHORS.values())))
-    out = ["# PointMaze goal reaching: success (%) of the library's default policies", "",
-           "Written by `python -m train.goals --report` from `results/pointmaze/goals.csv`. "
-           "Ours: datasets regenerated by OGBench's protocol (tsdl_torch.mazes), the policy "
-           "`GoalReacher(distance, transitions)`; validation: `tsdl_torch.mazes.validation_tasks` "
-           "(none an evaluation task; the settings were chosen on them), evaluation: OGBench's "
-           "five tasks, 50 episodes each. Mean over the seeds that ran (dataset seed with "
-           "evaluation seed; their number in brackets). The published methods: the full 1M "
-           "OGBench datasets, 8 seeds (OGBench, Table 2).", "",
-           "| dataset | distance | policy (settings) | validation | evaluation | tasks 1-5 | "
+    anchors_of = {d: a for f in FAMILIES for d, a in f.anchors.items()}
+    methods = list(dict.fromkeys(m for (d, *_) in by for m in anchors_of.get(d, {})))
+    out = [f"# {root.name} goal reaching: success (%) of the library's default policies", "",
+           f"Written by `python -m train.goals --report` from `{root}/goals.csv`. Ours: "
+           "datasets regenerated by OGBench's protocol, the policies as the library's defaults "
+           "give them (`GoalReacher(distance, transitions)`); validation: the family's "
+           "`validation_tasks` (none an evaluation task; the settings were chosen on them), "
+           "evaluation: OGBench's five tasks, 50 episodes each. Mean over the seeds that ran "
+           "(dataset seed with evaluation seed; their number in brackets). The published "
+           "methods: OGBench's datasets, 8 seeds (OGBench, Table 2; best later as reported).",
+           "", "| dataset | distance | policy (settings) | validation | evaluation | tasks 1-5 | "
            "ms a step | " + " | ".join(methods) + " |",
            "|---|---|---|---|---|---|---|" + "---|" * len(methods)]
     for (dataset, dist, policy, settings), splits in sorted(by.items()):
@@ -252,7 +216,7 @@ def write_report(results_root):
             tasks = " ".join(f"{v:.0f}" for v in per)
         cell = {s: (f"{100 * mean(s, 'success'):.1f} ({len(splits[s])})" if s in splits
                     else "") for s in ("validation", "evaluation")}
-        anchors = ANCHORS.get(dataset, {})
+        anchors = anchors_of.get(dataset, {})
         out.append(f"| {dataset} | {dist} | {policy} ({settings}) | {cell['validation']} | "
                    f"{cell['evaluation']} | {tasks} | {mean('evaluation', 'ms_per_step'):.2f} | "
                    + " | ".join(str(anchors.get(m, "")) for m in methods) + " |")

@@ -1,24 +1,28 @@
-"""The PointMaze job: an OGBench dataset -> the exact graph and the neural quasimetric ->
-every distance measured against the true steps.
+"""The dataset job, for any OGBench dataset (the PointMazes and the manipulation sets): the
+dataset -> the exact graph and the neural quasimetric -> every distance measured against the
+family's ground truth (:mod:`tsdl_torch.jobs.families`: the true steps of a maze, the fewest
+presses of a puzzle, the cubes' travel).
 
 Stages (``stages=``), each resumable: a finished stage's output is reused by the next run.
 
-* ``data``: the dataset by OGBench's protocol (:func:`tsdl_torch.mazes.collect_dataset`), made
+* ``data``: the dataset by OGBench's protocol (:func:`tsdl_torch.mazes.collect_dataset`,
+  :func:`tsdl_torch.manipulation.collect_dataset`), made
   in seeded chunks of episodes under ``<data_dir>/<stem>/`` and written in OGBench's layout as
   ``<data_dir>/<stem>.npz`` with its ``-val.npz`` (a tenth more episodes, other seeds); the
   stem is OGBench's dataset name, with suffixes for another seed, size or noise
   (:func:`dataset_files`).
-* ``graph``: the TSDL graph (Algorithm 1, ``epsilon`` in raw xy units) -> ``graph.pt``; a
-  saved graph of another ``epsilon`` or ``n_neighbors`` than the config's is refused.
+* ``graph``: the TSDL graph (Algorithm 1 with the family's recommended settings unless the
+  config gives them) -> ``graph.pt``; a saved graph of other settings is refused.
 * ``neural``: a QuasimetricDistance fitted to it (resumable, ``checkpoint.pt``) -> ``model.pt``.
-* ``evaluate``: exact, neural, L2 and an Isomap-style undirected geodesic against
-  :func:`~tsdl_torch.mazes.shortest_steps` on three pair sets (dataset states, novel positions
-  uniform over free space, OGBench's task starts and goals to many positions), split near / far
-  and through a wall / not; then the same for graph and network fitted on a ``subsample`` of the
-  episodes; and the distance field from one task goal as an image.
+* ``evaluate``: exact, neural, L2 and an Isomap-style undirected geodesic against the family's
+  truth on its pair sets (a maze: dataset states, novel positions uniform over free space,
+  OGBench's task starts and goals to many positions, split near / far and through a wall / not;
+  a manipulation set: dataset states, and dataset states to validation goals); then the same
+  for graph and network fitted on a ``subsample`` of the episodes; and, for a maze, the
+  distance field from one task goal as an image.
 
 Every stage's seconds and peak memory go to ``metrics.json``, TensorBoard and
-``results/pointmaze/<dataset>.json``.
+``results/<family>/<dataset>.json``.
 """
 from __future__ import annotations
 
@@ -40,13 +44,12 @@ from ..data import Transitions
 from ..distances import GraphDistance, L2Distance
 from ..graph import TSDLGraph
 from ..quasimetric import QuasimetricDistance, TrainConfig
-from .config import MazeJobConfig
+from .config import DatasetJobConfig
+from .families import family_of
 from .quasimetric import fit_in_run
 from .runlog import Run
 
 STAGES = ("data", "graph", "neural", "evaluate")
-#: A pair is near when its true distance is at most two cells (in steps).
-NEAR_CELLS = 2
 
 
 # -- stage bookkeeping -----------------------------------------------------------------------
@@ -90,16 +93,25 @@ class Stages:
 
 
 # -- data --------------------------------------------------------------------------------------
-#: OGBench's noise of the maze oracle (``generate_locomaze.py``); another one keys the file.
-RECIPE_NOISE = 0.5
+def family(cfg):
+    """The config's family, its dataset type checked against it."""
+    f = family_of(cfg.env)
+    if cfg.dataset_type not in f.dataset_types:
+        raise ValueError(f"dataset_type must be one of {list(f.dataset_types)} for {cfg.env}; "
+                         f"got {cfg.dataset_type!r}")
+    return f
+
+
+def noise_of(cfg):
+    """The config's collection noise, else the family's recipe's."""
+    return family(cfg).recipe_noise if cfg.noise is None else cfg.noise
 
 
 def _stem(cfg, seed):
-    from .. import mazes
-    name = mazes.dataset_name(cfg.env, cfg.dataset_type)
-    return collection.dataset_stem(name, seed, episodes_of(cfg),
-                                   mazes.recipe(cfg.env, cfg.dataset_type), cfg.noise,
-                                   RECIPE_NOISE)
+    f = family(cfg)
+    return collection.dataset_stem(f.dataset_name(cfg.env, cfg.dataset_type), seed,
+                                   episodes_of(cfg), f.recipe(cfg.env, cfg.dataset_type),
+                                   noise_of(cfg), f.recipe_noise)
 
 
 def dataset_files(cfg):
@@ -107,8 +119,7 @@ def dataset_files(cfg):
     by what changes it (:func:`tsdl_torch.collection.dataset_stem`): OGBench's file names for
     its recipe at seed 0, ``<name>-seed<s>`` for another seed, ``<name>-<n>x<steps>`` for
     another size, ``-noise<x>`` for another noise."""
-    from .. import mazes
-    name = mazes.dataset_name(cfg.env, cfg.dataset_type)
+    name = family(cfg).dataset_name(cfg.env, cfg.dataset_type)
     stem = _stem(cfg, cfg.seed)
     root = collection.data_dir(cfg.data_dir)
     return name, root / f"{stem}.npz", root / f"{stem}-val.npz", root / stem
@@ -148,37 +159,41 @@ def run_folder(cfg):
     dataset's name carrying a size or noise other than the recipe's
     (``pointmaze-medium-navigate-v0-50x1001__mazes__0``), with the tag of the graph, network
     and evaluation keys the command line changed, or ``run_name``."""
-    from .config import MazeJobConfig
     if cfg.run_name is not None:
         return Path(cfg.run_root) / cfg.run_name
     import dataclasses
-    keys = {f.name for f in dataclasses.fields(MazeJobConfig)} - DATASET_KEYS
-    return Path(cfg.run_root) / f"{_stem(cfg, 0)}__mazes__{cfg.seed}{tag(variant_of(cfg, keys))}"
+    keys = {f.name for f in dataclasses.fields(DatasetJobConfig)} - DATASET_KEYS
+    job = "mazes" if family(cfg).name == "pointmaze" else "dataset"
+    return Path(cfg.run_root) / f"{_stem(cfg, 0)}__{job}__{cfg.seed}{tag(variant_of(cfg, keys))}"
+
+
+def results_root(cfg):
+    """``cfg.results_root``, else ``results/<family>``."""
+    return Path(cfg.results_root or f"results/{family(cfg).name}")
 
 
 def results_dir(cfg, run_dir):
     """Where a run writes its result files: ``results_root`` for the config's own run (or one
     that changes only neutral keys and seeds); ``<run_dir>/results`` for a variant, so that a
     trial never replaces a committed figure."""
-    return Path(run_dir) / "results" if variant_of(cfg) else Path(cfg.results_root)
+    return Path(run_dir) / "results" if variant_of(cfg) else results_root(cfg)
 
 
 def make_dataset(cfg, progress=False):
     """The dataset of ``cfg`` in OGBench's layout, made (or finished) in chunks of
     ``cfg.chunk_episodes`` episodes (:func:`tsdl_torch.collection.make_dataset`); returns the
     path of the training file."""
-    from .. import mazes
     n_episodes, steps = episodes_of(cfg)
     _, train, _, chunks = dataset_files(cfg)
     kwargs = dict(env_name=cfg.env, dataset_type=cfg.dataset_type, episode_steps=steps,
-                  noise=cfg.noise, seed=cfg.seed)
-    return collection.make_dataset(mazes.collect_dataset, kwargs, n_episodes, train.parent,
-                                   chunks.name, cfg.chunk_episodes, progress=progress)[0]
+                  noise=noise_of(cfg), seed=cfg.seed)
+    return collection.make_dataset(family(cfg).collector(), kwargs, n_episodes, train.parent,
+                                   chunks.name, cfg.chunk_episodes, workers=cfg.workers,
+                                   progress=progress)[0]
 
 
 def episodes_of(cfg):
-    from .. import mazes
-    n, steps = mazes.recipe(cfg.env, cfg.dataset_type)
+    n, steps = family(cfg).recipe(cfg.env, cfg.dataset_type)
     return cfg.n_episodes or n, cfg.episode_steps or steps
 
 
@@ -194,23 +209,25 @@ def subsample(tr, fraction, seed):
 def graph_of(cfg, tr, folder, stage, name):
     """The GraphDistance of ``tr`` (``folder/graph.pt``, built once)."""
     path = folder / "graph.pt"
-    eps, k = neighbourhood(cfg)
+    settings = graph_settings(cfg)
     if path.exists():
         gd = load(path)
         # the network and the results build on this graph: reusing one made with another
         # neighbourhood would silently answer for the wrong config
         saved = gd.graph.params
-        if (saved["epsilon"], saved.get("n_neighbors")) != (eps, k):
+        was = dict(epsilon=saved["epsilon"], n_neighbors=saved.get("n_neighbors"),
+                   standardize=saved.get("standardize", False))
+        if was != settings:
             raise ValueError(
-                f"{path} was built with epsilon={saved['epsilon']}, n_neighbors="
-                f"{saved.get('n_neighbors')}, but the config asks for epsilon={eps}, "
-                f"n_neighbors={k}: give the run another run_name, or delete the run folder "
-                f"{folder} to rebuild its graph and network")
+                f"{path} was built with {', '.join(f'{k}={v}' for k, v in was.items())}, but "
+                f"the config asks for {', '.join(f'{k}={v}' for k, v in settings.items())}: "
+                f"give the run another run_name, or delete the run folder {folder} to rebuild "
+                f"its graph and network")
         # facts of the file, for a run whose records were lost with the process that built it
         stage.run.metrics.setdefault(f"{name}graph", _graph_record(gd.graph))
         return gd
     with stage(f"{name}graph"):
-        g = TSDLGraph.build(tr, eps, n_neighbors=k)
+        g = TSDLGraph.build(tr, **settings)
         gd = GraphDistance(g, k_landmark=cfg.k_landmark)
         # before the stage ends, so that its record on disk holds it
         stage.run.metrics[f"{name}graph"] = _graph_record(g)
@@ -220,7 +237,9 @@ def graph_of(cfg, tr, folder, stage, name):
 
 def _graph_record(g):
     return dict(nodes=g.n_nodes, edges=g.n_edges, epsilon=g.params["epsilon"],
-                n_neighbors=g.params.get("n_neighbors"), edges_per_node=g.n_edges / g.n_nodes)
+                n_neighbors=g.params.get("n_neighbors"),
+                standardize=g.params.get("standardize", False),
+                edges_per_node=g.n_edges / g.n_nodes)
 
 
 def network_of(cfg, gd, tr, folder, stage, name, time_limit, writer):
@@ -259,39 +278,28 @@ def saved_network(path, cfg):
     return model
 
 
-def neighbourhood(cfg):
-    """``(epsilon, n_neighbors)`` of the maze's graphs: the config's, else the maze's."""
-    from .. import mazes
-    eps = cfg.epsilon if cfg.epsilon is not None else mazes.EPSILON[cfg.env]
-    k = mazes.N_NEIGHBORS if cfg.n_neighbors is None else cfg.n_neighbors
-    return eps, k or None
+def graph_settings(cfg):
+    """``TSDLGraph.build``'s epsilon, n_neighbors and standardize: the config's where it gives
+    them, else the family's recommended ones (``n_neighbors=0``: no k-nearest rule)."""
+    out = dict(family(cfg).graph_settings(cfg.env))
+    for key in ("epsilon", "n_neighbors", "standardize"):
+        if getattr(cfg, key) is not None:
+            out[key] = getattr(cfg, key)
+    out["n_neighbors"] = out["n_neighbors"] or None
+    return out
 
 
 def isomap_of(cfg, tr):
     """An Isomap-style distance: the undirected graph over the states, with the TSDL graph's
     neighbourhoods and every edge (transitions too) weighing its L2 length."""
-    eps, k = neighbourhood(cfg)
-    return GraphDistance(TSDLGraph.build(tr, eps, weighting="l2", directed=False,
-                                         n_neighbors=k))
+    return GraphDistance(TSDLGraph.build(tr, weighting="l2", directed=False,
+                                         **graph_settings(cfg)))
 
 
 # -- evaluation --------------------------------------------------------------------------------
 def pair_sets(cfg, tr):
-    """The three pair sets: name -> (sources, targets). Dataset states are drawn from the
-    batch's observations, novel positions uniformly over the free space, the task set from
-    OGBench's five task starts and goals to novel positions."""
-    from .. import mazes
-    rng = np.random.default_rng(cfg.pair_seed)
-    obs = tr.observations
-    starts, goals = mazes.task_goals(cfg.env)
-    return {
-        "dataset": (obs[rng.choice(len(obs), cfg.pair_sources, replace=False)],
-                    obs[rng.choice(len(obs), cfg.pair_targets, replace=False)]),
-        "novel": (mazes.sample_free(cfg.env, cfg.pair_sources, rng),
-                  mazes.sample_free(cfg.env, cfg.pair_targets, rng)),
-        "tasks": (np.concatenate([starts, goals]),
-                  mazes.sample_free(cfg.env, cfg.pair_targets, rng)),
-    }
+    """The family's pair sets: name -> (sources, targets), drawn with ``cfg.pair_seed``."""
+    return family(cfg).pair_sets(cfg, tr, np.random.default_rng(cfg.pair_seed))
 
 
 def agreement(pred, true):
@@ -316,15 +324,15 @@ def agreement(pred, true):
 
 def compare(cfg, sets, distances, stage, label):
     """Every distance against the truth on every pair set and split: nested dict
-    set -> split -> distance -> metrics; and the seconds of each distance on each set."""
-    from .. import mazes
+    set -> split -> distance -> metrics; and the seconds of each distance on each set. Empty
+    where the family has no truth for the environment (scene)."""
     out, seconds = {}, {}
     for set_name, (X, Y) in sets.items():
         with stage(f"{label}truth_{set_name}"):
-            truth = mazes.shortest_steps(cfg.env, X, Y)
-            wall = mazes.crosses_wall(cfg.env, X, Y)
-        near = truth <= NEAR_CELLS * mazes.maze_layout(cfg.env).maze_unit / mazes.STEP_SIZE
-        splits = dict(all=np.ones_like(near), near=near, far=~near, wall=wall, open=~wall)
+            known = family(cfg).truth(cfg.env, X, Y)
+        if known is None:
+            continue
+        truth, splits = known
         out[set_name] = {s: {} for s in splits}
         for dist_name, dist in distances.items():
             t0 = time.perf_counter()
@@ -336,52 +344,14 @@ def compare(cfg, sets, distances, stage, label):
     return out, seconds
 
 
-def field_figure(cfg, distances, scales):
-    """The distance field to one task goal over the maze: truth and each distance (scaled)."""
-    from .._extras import require
-    from .. import mazes
-    Figure = require("matplotlib.figure", "the distance-field image").Figure
-    lay = mazes.maze_layout(cfg.env)
-    _, goals = mazes.task_goals(cfg.env)
-    goal = goals[cfg.field_task - 1][None]
-    h, w = lay.maze_map.shape
-    step = lay.maze_unit / 8
-    xs = np.arange(-lay.offset[0] - lay.maze_unit / 2, -lay.offset[0] + (w - 0.5) * lay.maze_unit,
-                   step) + step / 2
-    ys = np.arange(-lay.offset[1] - lay.maze_unit / 2, -lay.offset[1] + (h - 0.5) * lay.maze_unit,
-                   step) + step / 2
-    gx, gy = np.meshgrid(xs, ys)
-    P = np.stack([gx.ravel(), gy.ravel()], 1)
-    free = mazes.free_mask(cfg.env, P)
-    panels = {"truth": np.full(len(P), np.nan)}
-    panels["truth"][free] = mazes.shortest_steps(cfg.env, P[free], goal)[:, 0]
-    for name, dist in distances.items():
-        v = np.full(len(P), np.nan)
-        v[free] = scales.get(name, 1.0) * dist.pairwise(P[free], goal)[:, 0]
-        panels[name] = v
-    hi = np.nanpercentile(panels["truth"], 99)
-    fig = Figure(figsize=(4 * len(panels), 4), layout="constrained")
-    axes = fig.subplots(1, len(panels))
-    for ax, (name, v) in zip(np.atleast_1d(axes), panels.items()):
-        im = ax.imshow(np.minimum(v, hi).reshape(gx.shape), origin="lower", cmap="viridis",
-                       vmin=0, vmax=hi, extent=(xs[0], xs[-1], ys[0], ys[-1]))
-        ax.plot(*goal[0], marker="*", color="red", ms=12)
-        ax.set_title(name if name == "truth" else f"{name} (x{scales.get(name, 1.0):.2f})")
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.colorbar(im, ax=axes, shrink=0.8, label=f"steps to task {cfg.field_task}'s goal")
-    return fig
-
-
 # -- the job -----------------------------------------------------------------------------------
-def run_mazes(cfg: MazeJobConfig):
+def run_dataset(cfg: DatasetJobConfig):
     """Run the stages of ``cfg``; returns the metrics (also in ``metrics.json``)."""
-    from .. import mazes
     set_threads(cfg.threads)
-    name = mazes.dataset_name(cfg.env, cfg.dataset_type)
+    name = family(cfg).dataset_name(cfg.env, cfg.dataset_type)
     folder = run_folder(cfg)  # a fixed name: running the job again resumes it
     cfg.run_name, cfg.run_root = folder.name, str(folder.parent)
-    run = Run(cfg, name, "mazes")
+    run = Run(cfg, name, "dataset")
     earlier = run.dir / "metrics.json"
     if earlier.exists():  # a resumed run keeps the records of the stages it reuses
         run.metrics.update(json.loads(earlier.read_text()))
@@ -421,17 +391,19 @@ def run_mazes(cfg: MazeJobConfig):
             sub_d["l2"] = L2Distance()
             m["subsample"], m["subsample_seconds"] = compare(cfg, sets, sub_d, stage, "sub_")
             m["subsample_transitions"] = len(sub)
-        scales = {k: v["scale"] for k, v in m["full"]["dataset"]["all"].items()}
-        fig = field_figure(cfg, {k: distances[k] for k in ("exact", "neural")
-                                 if k in distances}, scales)
         results = results_dir(cfg, run.dir)
         results.mkdir(parents=True, exist_ok=True)
-        if results != Path(cfg.results_root):
+        if results != results_root(cfg):
             print(f"a variant of the config ({variant_of(cfg)}): its results go to {results}, "
-                  f"not {cfg.results_root}", flush=True)
+                  f"not {results_root(cfg)}", flush=True)
         stem = dataset_files(cfg)[3].name  # the dataset file's stem: size and seed
-        fig.savefig(results / f"{stem}_field.png", dpi=90)
-        run.writer.add_figure("distance_field", fig, 0)
+        if "dataset" in m["full"]:
+            scales = {k: v["scale"] for k, v in m["full"]["dataset"]["all"].items()}
+            fig = family(cfg).field_figure(cfg, {k: distances[k] for k in ("exact", "neural")
+                                                 if k in distances}, scales)
+            if fig is not None:
+                fig.savefig(results / f"{stem}_field.png", dpi=90)
+                run.writer.add_figure("distance_field", fig, 0)
         for set_name, splits in m["full"].items():
             for dist_name, rec in splits["all"].items():
                 run.scalar(f"{set_name}/{dist_name}_spearman", rec["spearman"])
@@ -450,8 +422,8 @@ def run_mazes(cfg: MazeJobConfig):
             record["stages"] = {**keep.get("stages", {}), **record["stages"]}
         write_json(result_file, record)
     run.finish({f"hparam/{s}_{d}_spearman": m["full"][s]["all"][d]["spearman"]
-                for s in ("dataset", "novel") for d in ("exact", "neural")
-                if "full" in m and d in m["full"][s]["all"]})
+                for s in m.get("full", {}) for d in ("exact", "neural")
+                if d in m["full"][s]["all"]})
     if "full" in m:
         print(summary_table(m))
     return m
@@ -476,12 +448,12 @@ def write_report(results_root):
     ``<dataset>-seed<s>.json``) as tables (the distances against the truth, full and
     subsampled, by pair set and split; the stages' cost)."""
     root = Path(results_root)
-    files = sorted(root.glob("pointmaze-*-v0*.json"))  # and <dataset>-seed<s>.json
+    files = sorted(root.glob("*-v0*.json"))  # and <dataset>-seed<s>.json
     if not files:
-        raise ValueError(f"no PointMaze results in {root} (python -m train.mazes writes them)")
+        raise ValueError(f"no dataset results in {root} (python -m train.datasets writes them)")
     runs = {f.stem: json.loads(f.read_text()) for f in files}
-    out = ["# PointMaze: the distances against the true steps", "",
-           "Written by `python -m train.mazes --report` from `results/pointmaze/*.json`.", "",
+    out = [f"# {root.name}: the distances against the truth", "",
+           f"Written by `python -m train.datasets --report` from `{root}/*.json`.", "",
            "Spearman / fitted scale / median relative error after the scale (an unreachable "
            "prediction counts as an infinite error); `unreachable`: the share of truly "
            "reachable pairs the distance calls unreachable.", ""]
@@ -493,12 +465,13 @@ def write_report(results_root):
                 cells = [_cell(splits["all"].get(d)) for d in ("exact", "neural", "isomap", "l2")]
                 out.append(f"| {name} | {set_name} | " + " | ".join(cells) + " |")
         out.append("")
-    out += ["## Splits (fitted on every episode): near (at most two cells) and far, through a "
-            "wall and not", "", "| dataset | pairs | split | exact | neural | isomap | l2 |",
+    out += ["## Splits (fitted on every episode): near and far (a maze: two cells; a puzzle: "
+            "two presses; cubes: 10 cm), through a wall and not (a maze)", "",
+            "| dataset | pairs | split | exact | neural | isomap | l2 |",
             "|---|---|---|---|---|---|---|"]
     for name, m in runs.items():
         for set_name, splits in m.get("full", {}).items():
-            for split in ("near", "far", "wall", "open"):
+            for split in (s for s in splits if s != "all"):
                 cells = [_cell(splits[split].get(d)) for d in ("exact", "neural", "isomap", "l2")]
                 out.append(f"| {name} | {set_name} | {split} | " + " | ".join(cells) + " |")
     out += ["", "## Cost (2 cores): seconds and peak memory of each stage", "",
