@@ -5,11 +5,10 @@
         [--variants default horizon=1 "rule=successor,k_max=null" ...] [--seeds 0 1 2]
 
 The policy of each variant is ``GoalReacher(distance, transitions, **changes)``: ``default``
-changes nothing (the library's defaults for the distance's kind, ``GoalReacher.PRESETS``),
-and ``key=value[,key=value]`` sets GoalReacher's parameters (values read as YAML: ``null``
-turns a knob off). Without ``--variants`` the script runs the ablation of the distance's
-preset: the defaults, then each of its heuristics off (or, where the preset leaves it off,
-on), one at a time, and the other kind's preset. The distance is the one
+changes nothing (the library's defaults), and ``key=value[,key=value]`` sets GoalReacher's
+parameters (values read as YAML: ``null`` turns a knob off). Without ``--variants`` the
+script runs the ablation of the defaults: the defaults, then each heuristic off, one at a
+time (the look-ahead ``horizon=1``, the widening ``k_max=null``). The distance is the one
 ``python -m train.mazes`` saved for the config (``exact``: graph.pt, ``neural``: model.pt;
 ``l2``: plain L2); ``waypoints=N`` chains the neural or L2 distance through N waypoints as
 the goal job does.
@@ -41,33 +40,17 @@ from tsdl_torch.jobs.datasets import dataset_files, run_folder
 KEY = ("dataset", "seed", "distance", "variant", "tasks", "n_tasks", "task_seed", "episodes",
        "goal_seed")
 COLUMNS = KEY + ("success", "detail", "steps_to_success", "ms_per_step", "seconds")
-#: (parameter, its "off" value) of each heuristic, as the ablation turns it off or on
-KNOBS = {"rule": "successor", "horizon": 1, "k_max": None, "near_goal": 0.0,
-         "escape_radius": None, "min_move": None, "min_progress": 0.0}
+#: (parameter, its "off" value) of each heuristic, as the ablation turns it off
+KNOBS = {"horizon": 1, "k_max": None}
 
 
 def _yaml(value):
     return yaml.safe_dump(value).splitlines()[0]
 
 
-def ablation(kind):
-    """The default variant list of a preset: the defaults, each heuristic toggled, and the
-    other kind's preset."""
-    preset = T.GoalReacher.PRESETS[kind]
-    other = T.GoalReacher.PRESETS[next(k for k in T.GoalReacher.PRESETS if k != kind)]
-    on_values = {"rule": "closest", "k_max": 1024, "escape_radius": 5.0, "min_move": 5.0}
-    out = ["default"]
-    for name, off in KNOBS.items():
-        if name == "min_progress":
-            out.append("min_progress=0")
-        elif preset[name] != off:
-            out.append(f"{name}={_yaml(off)}")
-        else:  # off in the preset: on, at the other preset's value (or a typical one)
-            on = other[name] if other[name] != off else on_values.get(name)
-            if on is not None or name == "near_goal":
-                out.append(f"{name}={_yaml(on)}")
-    out.append(",".join(f"{k}={_yaml(v)}" for k, v in other.items()))
-    return out
+def ablation():
+    """The default variant list: the defaults, then each heuristic off, one at a time."""
+    return ["default"] + [f"{name}={_yaml(off)}" for name, off in KNOBS.items()]
 
 
 def parse_variant(text):
@@ -97,28 +80,42 @@ def write_rows(path, rows):
 
 
 def report(path):
-    """ablation.md: per dataset, distance and task set, each variant's mean success over the
-    goal seeds that ran, and its difference from the default's."""
+    """ablation.md: per distance and task set, one row per dataset (and data seed) and one
+    column per variant: mean success (%) over the evaluation seeds that ran (their number),
+    then the mean over the datasets and its difference from the default's."""
     with open(path, newline="") as fh:
         rows = list(csv.DictReader(fh))
-    groups = {}
+    tables = {}
     for r in rows:
-        groups.setdefault((r["tasks"], r["distance"], r["dataset"], r["seed"]), {}).setdefault(
-            r["variant"], []).append(float(r["success"]))
+        tables.setdefault((r["tasks"], r["distance"]), {}).setdefault(
+            (r["dataset"], r["seed"]), {}).setdefault(r["variant"], []).append(
+            100 * float(r["success"]))
     out = ["# GoalReacher's heuristics, one at a time", "",
-           f"Written by `python bench/goal_variants.py --report` from `{path.name}`: success "
-           "(%) of each variant, mean over the evaluation seeds that ran (their number), and "
-           "its difference from the default (points). The spread of the default over seeds "
-           "(max - min) is the noise between reruns.", ""]
-    for (tasks, dist, dataset, seed), vs in sorted(groups.items()):
-        base = np.mean(vs.get("default", [np.nan]))
-        spread = np.ptp(vs["default"]) if len(vs.get("default", [])) > 1 else float("nan")
-        out += [f"## {dataset} (data seed {seed}), {dist}, {tasks} tasks", "",
-                f"default: {100 * base:.1f} (spread over {len(vs.get('default', []))} seeds "
-                f"{100 * spread:.1f})", "", "| variant | success | - default |", "|---|---|---|"]
-        for v, s in sorted(vs.items(), key=lambda kv: kv[0] != "default"):
-            out.append(f"| {v} | {100 * np.mean(s):.1f} ({len(s)}) | "
-                       f"{100 * (np.mean(s) - base):+.1f} |")
+           f"Written by `python bench/goal_variants.py --report --results {path}`: success (%) "
+           "of each variant, mean over the evaluation seeds that ran (their number). The "
+           "spread of the default over seeds is the noise between reruns; the last rows are "
+           "the mean over the datasets where every variant ran, and its difference from the "
+           "default.", ""]
+    for (tasks, dist), sets in sorted(tables.items()):
+        variants = sorted({v for vs in sets.values() for v in vs},
+                          key=lambda v: (v != "default", v))
+        out += [f"## {dist} distance, {tasks} tasks", "",
+                "| dataset (data seed) | " + " | ".join(variants) + " | default's spread |",
+                "|---|" + "---|" * (len(variants) + 1)]
+        full = []
+        for (dataset, seed), vs in sorted(sets.items()):
+            cells = [f"{np.mean(vs[v]):.1f} ({len(vs[v])})" if v in vs else "" for v in variants]
+            d = vs.get("default", [])
+            spread = f"{np.ptp(d):.0f}" if len(d) > 1 else ""
+            out.append(f"| {dataset} ({seed}) | " + " | ".join(cells) + f" | {spread} |")
+            if all(v in vs for v in variants):
+                full.append([np.mean(vs[v]) for v in variants])
+        if full:
+            mean = np.mean(full, axis=0)
+            out.append(f"| mean of {len(full)} | " + " | ".join(f"{m:.1f}" for m in mean)
+                       + " | |")
+            out.append("| - default | " + " | ".join(f"{m - mean[0]:+.1f}" for m in mean)
+                       + " | |")
         out.append("")
     md = path.with_suffix(".md")
     md.write_text("\n".join(out))
@@ -144,8 +141,7 @@ def main():
         print(report(path))
         return
     if a.variants:  # argparse hands overrides written after --variants to --variants
-        known = set(T.GoalReacher.PRESETS["graph"]) | set(KNOBS) | {
-            "k", "scale", "escape_horizons", "escape_samples"}
+        known = set(KNOBS) | {"k", "scale", "cache"}
         a.overrides += [v for v in a.variants if "=" in v and v.split("=")[0] not in known]
         a.variants = [v for v in a.variants if v not in a.overrides]
     cfg = load_config(GoalJobConfig, a.config, a.overrides)
@@ -154,7 +150,7 @@ def main():
     tr = T.Transitions.from_ogbench(train)
     cfg.distances = [a.distance]
     base = policies(cfg, tr, run_folder(cfg))[a.distance]
-    variants = a.variants or ablation(base.kind)
+    variants = a.variants or ablation()
     if a.tasks == "validation":
         tasks = mazes.validation_tasks(cfg.env, a.n_tasks, seed=a.task_seed)
     else:
@@ -162,7 +158,7 @@ def main():
     name = mazes.dataset_name(cfg.env, cfg.dataset_type)
     dist = a.distance + (f"+{len(base.distance.waypoints_)}wp"
                          if isinstance(base.distance, T.WaypointDistance) else "")
-    print(f"{train.name}, {dist} ({base.kind} preset), {a.tasks} tasks "
+    print(f"{train.name}, {dist}, {a.tasks} tasks "
           f"({len(tasks)} x {a.episodes} episodes), seeds {a.seeds}", flush=True)
     # every variant shares the default's prepared goals: one search per goal in all
     base = base.variant(cache=len(tasks) * len(a.seeds) + 1)

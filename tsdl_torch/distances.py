@@ -32,11 +32,6 @@ class Distance:
     """
 
     dim = None  # state dimension, when the distance knows it
-    #: Whether the distance is a shortest-path search through a graph (GraphDistance,
-    #: WaypointDistance): its differences between near states follow the graph's paths
-    #: exactly, where a learned or geometric distance's are smooth estimates. GoalReacher's
-    #: defaults differ between the two kinds (GoalReacher.PRESETS).
-    graph_search = False
 
     def pairwise(self, X, Y):
         """Directed distances from each row of X to each row of Y.
@@ -242,8 +237,6 @@ class GraphDistance(_Saveable, Distance):
     progress : bool
         Show a progress bar while large neighbour tables are computed.
     """
-
-    graph_search = True
 
     def __init__(self, graph, k_landmark=5, progress=False):
         if not isinstance(graph, TSDLGraph):

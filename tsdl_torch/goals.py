@@ -22,27 +22,13 @@ from .checkpoint import (arrays, load_object, object_from_payload, object_payloa
 from .data import Transitions
 from .distances import Distance
 
-#: How a candidate sample is scored (lower is better): "successor" (the baseline): the distance
-#: from the state ``horizon`` transitions after it (its successor for 1) to the goal;
-#: "progress": that distance less the distance from the sample itself, i.e. how far its action
-#: carried it toward the goal (the samples that move fastest); "closest": the least distance to
-#: the goal of any of the next ``horizon`` states of the sample's episode, so that a sample
-#: that passes the goal and goes on is not scored by where it went on to.
-RULES = ("successor", "progress", "closest")
-
-
-#: GoalReacher's settings by the kind of distance (``Distance.graph_search``): "graph" for a
-#: shortest-path search (the exact graph, a chain of waypoints), "learned" for the rest (a
-#: network, L2). A parameter left at "auto" takes its kind's value. Chosen on validation tasks
-#: (tsdl_torch.mazes.validation_tasks), never on the evaluation tasks: docs/goals.md.
-PRESETS = {
-    "graph": dict(rule="closest", horizon=20, k_max=1024, near_goal=None, escape_radius=None,
-                  min_move=None),
-    "learned": dict(rule="successor", horizon=50, k_max=None, near_goal=0.0, escape_radius=5.0,
-                    min_move=5.0),
-}
-_AUTO = "auto"
-_PARAMS_VERSION = 2  # 1: scale None searched raw states; escape_radius, min_move in its units
+# 1: scale None searched raw states; 2: rule, near_goal, escapes, min_move and min_progress
+# (dropped in 3: no validation task showed them to pay; docs/goals.md,
+# results/pointmaze/ablation.md)
+_PARAMS_VERSION = 3
+#: parameters of earlier versions that this one drops when it loads their files
+_REMOVED = ("rule", "near_goal", "escape_radius", "escape_horizons", "escape_samples",
+            "min_move", "min_progress")
 
 
 @register("GoalReacher")
@@ -50,14 +36,18 @@ class GoalReacher:
     """A goal-conditioned policy from a distance and the transitions it was learned from.
 
     For the current state s and a goal g, the ``k`` dataset samples nearest to s (a KD-tree
-    over the samples in transition units, ``scale``) are candidates; the policy copies the
-    action ``a_j`` of the best-scored one (``rule``). A continuous action is copied as it is.
-    What a goal needs (the distance from every sample and every later state to it: one search
-    of the reversed graph, or one batched head call) is computed once per goal and cached.
+    over the samples in transition units, ``scale``) are candidates. Each scores the least
+    distance to g of its next ``horizon`` states in its episode; the policy copies the
+    action of the best one (a continuous action as it is). Where none of them
+    promises progress (no score below the nearest candidates' own distance to g), the
+    candidates widen, doubling ``k`` up to ``k_max``.
+    What a goal needs (the distance from every state of the data to it: one search of the
+    reversed graph, or one batched network call, then each sample's score) is computed once
+    per goal and cached.
 
-    ``GoalReacher(distance, transitions)`` is the policy of the results tables: every
-    parameter left at ``"auto"`` takes the value of :data:`PRESETS` for the distance's kind,
-    as the distance tells it (``distance.graph_search``).
+    ``GoalReacher(distance, transitions)`` is the policy of the results tables, for the exact
+    and the neural distance alike: its defaults were chosen on validation tasks
+    (:func:`tsdl_torch.mazes.validation_tasks`), never on the tasks it is scored on.
 
     Parameters
     ----------
@@ -68,63 +58,22 @@ class GoalReacher:
         readers give them.
     k : int >= 1
         Candidate samples per step.
-    rule : {"successor", "progress", "closest"} or "auto"
-        See :data:`RULES`.
-    horizon : int >= 1 or "auto"
-        Score a candidate by the state this many transitions after it in its episode (its
-        successor for 1; the episode's last state where it ends sooner); "closest" by the
-        nearest of the states up to there.
-    k_max : int >= k, None or "auto"
-        Widen the candidates (doubling k, up to ``k_max``) at a state where none of the ``k``
-        nearest promises progress: where the best score is not at least ``min_progress *
-        horizon`` below the nearest candidates' own distance to the goal. Dense clusters of
-        samples that stand still (a data-collecting agent hovering at its goal) otherwise trap
-        the policy: every near candidate's future is where it is. None: ``k`` (off).
-    near_goal : float >= 0 or "auto"
-        Where the nearest candidates are within this distance of the goal, score them by
-        their successor alone (the baseline rule, never widened): a later state says little
-        there, since the data's episodes pass the goal or stand where their own goal was.
-        None: ``horizon - 1``.
-    escape_radius : float > 0, None or "auto"
-        Leave a trap along a path the data took; in steps (the median length of a transition
-        in the search's units, ``step_``), so that it means the same in any state space.
-        Where no candidate promises progress (after any widening) and the goal is not near,
-        score the samples within this radius of the state (at most ``escape_samples`` of
-        them) by the state ``h`` transitions after each, for each ``h`` of
-        ``escape_horizons``. If the best promises progress (``min_progress * horizon`` below
-        the nearest candidates' distance to the goal), follow that sample's episode to that
-        state: each step copies the action of the candidate whose move, made from the agent's
-        state, lands nearest to the episode's state a few transitions ahead of the agent's
-        place on it; then act toward the goal again. A trap is a spot that every near
-        candidate's future scores no better than (the samples of an agent hovering about its
-        own goal, or a network's underestimate across a wall), or where the distance to the
-        goal fell by less than ``min_progress * horizon`` over the last ``horizon`` steps
-        (copied actions that a corner stops). A row whose search finds no path searches again
-        after ``horizon`` more steps. The policy is then stateful: each row of a batch keeps
-        its path until it ends, ``2 * h`` steps pass, its goal changes or :meth:`reset` is
-        called (``evaluate_goals`` calls it at each episode's start), or the agent has not
-        moved along it for 20 steps. Needs each episode's rows in order. None: off.
-    min_move : float >= 0, None or "auto"
-        Where no candidate promises progress (after any widening), the ``k`` nearest samples
-        whose episode moved at least this far over the next ``horizon`` transitions join the
-        candidates; in steps, as ``escape_radius``. A data-collecting agent that stands where
-        its own goal was leaves dense clusters of samples that go nowhere (OGBench's stitch
-        sets: about 60 % of the rows move under 5 steps' length in 50 steps); inside one, the
-        nearest candidates, however many, are all of them, while the samples that pass
-        through lie a little farther off. None: off.
-    min_progress : float >= 0
-        The progress a step's best candidate must promise, in transitions per transition of
-        the horizon (``rule="progress"``: its score must be below ``-min_progress * horizon``).
+    horizon : int >= 1
+        Score a candidate by the nearest to the goal of its episode's next ``horizon`` states
+        (its successor alone for 1; up to the episode's last state where it ends sooner): a
+        look-ahead along the data, past the plateaus and small detours of single steps. The
+        least, not the last, of them: an episode that passes the goal and goes on (the data's
+        agents chase goals of their own) is scored by its pass.
+    k_max : int >= k or None
+        The widest candidate set; None: ``k`` (no widening). Where the data's agent stood
+        still (at its own goal, in the stitch sets), every near candidate's future is where
+        it is; the samples that pass through lie a little farther off.
     scale : "transitions", "std", None or array (d,)
         Divide states by this before the candidate search. "transitions" (default): each
         feature's mean absolute change per transition (its std where it never changes), so
         that a feature that moves every step (a robot's arm) weighs less than one that moves
         rarely (a cube, a button) and a candidate shares the agent's slow features; "std":
         each feature's standard deviation; None: the states as given.
-    escape_horizons : sequence of int >= 1, optional
-        The look-aheads of an escape. Default ``(2 * horizon, 4 * horizon, 8 * horizon)``.
-    escape_samples : int >= 1
-        The most samples an escape scores (evenly spread over those within the radius).
     goal_check : callable, optional
         ``goal_check(goals)`` raises ``ValueError`` for goals that cannot be reached (for a
         maze, :func:`tsdl_torch.mazes.goal_check`); it is not saved with the policy.
@@ -133,20 +82,17 @@ class GoalReacher:
 
     Attributes
     ----------
-    scale_ : array (d,)
+    states_ : ndarray (m, d)
+        The distinct states the scores read (samples and their successors).
+    tree_ : scipy.spatial.cKDTree
+        The candidate search over the scaled samples.
+    scale_ : ndarray (d,)
         The search's feature scale.
-    step_ : float
-        The median length of a moving transition in the search's units: the unit of
-        ``escape_radius`` and ``min_move``.
     goal_seconds_ : float
         Seconds spent preparing goals so far.
     """
 
-    PRESETS = PRESETS
-
-    def __init__(self, distance, transitions, k=16, rule=_AUTO, horizon=_AUTO, k_max=_AUTO,
-                 near_goal=_AUTO, escape_radius=_AUTO, min_move=_AUTO, min_progress=0.25,
-                 scale="transitions", escape_horizons=None, escape_samples=1024,
+    def __init__(self, distance, transitions, k=16, horizon=20, k_max=1024, scale="transitions",
                  goal_check=None, cache=8):
         if not isinstance(distance, Distance):
             raise ValueError(f"distance must be a tsdl_torch Distance; got "
@@ -155,41 +101,11 @@ class GoalReacher:
             raise ValueError(f"transitions must be a Transitions batch; got "
                              f"{type(transitions).__name__}")
         self.distance, self.transitions = distance, transitions
-        self.kind = "graph" if getattr(distance, "graph_search", False) else "learned"
-        preset = PRESETS[self.kind]
-
-        def given(name, value):
-            return preset[name] if isinstance(value, str) and value == _AUTO else value
-
-        min_move_arg = min_move
-        rule, horizon, k_max, near_goal, escape_radius, min_move = (
-            given(n, v) for n, v in (("rule", rule), ("horizon", horizon), ("k_max", k_max),
-                                     ("near_goal", near_goal),
-                                     ("escape_radius", escape_radius), ("min_move", min_move)))
         self.k = check_scalar(k, "k", numbers.Integral, low=1)
         self.k_max = self.k if k_max is None else check_scalar(k_max, "k_max",
                                                                numbers.Integral, low=self.k)
-        self.min_progress = check_scalar(min_progress, "min_progress", numbers.Real, low=0)
-        self.rule = check_choice(rule, "rule", RULES)
         self.horizon = check_scalar(horizon, "horizon", numbers.Integral, low=1)
-        self.near_goal = float(self.horizon - 1 if near_goal is None else
-                               check_scalar(near_goal, "near_goal", numbers.Real, low=0))
         self.cache = check_scalar(cache, "cache", numbers.Integral, low=1)
-        self.escape_radius = None if escape_radius is None else float(check_scalar(
-            escape_radius, "escape_radius", numbers.Real, low=0, low_inclusive=False))
-        self._escape_horizons_arg = escape_horizons
-        if escape_horizons is None:
-            escape_horizons = (2 * self.horizon, 4 * self.horizon, 8 * self.horizon)
-        if (isinstance(escape_horizons, (str, bytes)) or not np.iterable(escape_horizons)
-                or len(escape_horizons) == 0):
-            raise ValueError(f"escape_horizons must be a non-empty sequence of integers >= 1; "
-                             f"got {escape_horizons!r}")
-        self.escape_horizons = tuple(int(check_scalar(h, "escape_horizons", numbers.Integral,
-                                                      low=1)) for h in escape_horizons)
-        self.escape_samples = check_scalar(escape_samples, "escape_samples", numbers.Integral,
-                                           low=1)
-        self.min_move = None if min_move is None else float(check_scalar(
-            min_move, "min_move", numbers.Real, low=0))
         self.scale = scale
         self.scale_ = _search_scale(transitions, scale)
         if goal_check is not None and not callable(goal_check):
@@ -198,56 +114,26 @@ class GoalReacher:
         self.dim = transitions.state_dim
         tr = transitions
         # the distinct states whose distances to a goal the scores read: the samples and their
-        # successors (the states `horizon` transitions on are successors too)
-        run_end = (_run_ends(tr) if self.horizon > 1 or self.escape_radius is not None
-                   or self.min_move is not None else None)
-        self._ahead = _later(tr, self.horizon, run_end)
+        # successors (the later states of an episode are successors too)
+        self._run_end = _run_ends(tr)
         self.states_, inv = np.unique(np.concatenate([tr.observations, tr.next_observations]),
                                       axis=0, return_inverse=True)
         inv = inv.reshape(-1)
         self._obs_row, self._next_row = inv[:len(tr)], inv[len(tr):]
-        z = self._z = tr.observations / self.scale_
-        zn = tr.next_observations / self.scale_
-        self.step_ = _median_step(tr, self.scale_)
-        self.tree_ = cKDTree(z)
-        self._moving = None  # the samples that move min_move over the horizon: their tree, rows
-        if self.min_move is not None:
-            moved = np.sqrt(((zn[self._ahead] - z) ** 2).sum(1)) / self.step_
-            rows = np.flatnonzero(moved >= self.min_move)
-            if not len(rows) and isinstance(min_move_arg, str):
-                self.min_move = None  # the preset's: data whose samples never move that far
-            elif not len(rows):
-                raise ValueError(f"min_move must leave some samples: none moves "
-                                 f"{self.min_move:g} steps over the horizon {self.horizon} "
-                                 f"(the most is {moved.max():g}); got min_move={min_move!r}")
-            else:
-                self._moving = (cKDTree(z[rows]), rows)
+        self.tree_ = cKDTree(tr.observations / self.scale_)
         self._sources = None
-        self._goals = OrderedDict()
+        self._goals = OrderedDict()  # goal -> distances of states_ (shared with variants)
+        self._scores = OrderedDict()  # goal -> each sample's score
         self.goal_seconds_ = 0.0
-        self._paths = {}  # escapes under way: batch row -> its path (see _follow)
-        self._waits = {}  # batch row -> steps before it searches again after a failed search
-        self._marks = {}  # batch row -> [goal, steps since its mark, its distance then]
-        if self.escape_radius is not None:
-            self._escape_ahead = [_later(tr, h, run_end) for h in self.escape_horizons]
-            # the chained run (episode) of each row: an escape scores one row per run
-            self._run = np.r_[0, np.cumsum(run_end[1:] != run_end[:-1])]
-            self._z_next = zn
 
     def variant(self, **changes):
         """A GoalReacher on the same distance and transitions with some settings changed
-        (GoalReacher's parameters), sharing this one's prepared goals: the distances to a goal
-        do not depend on the settings, so comparing settings on the same goals costs one
-        search per goal. Returns the new policy."""
-        params = dict(k=self.k, rule=self.rule, horizon=self.horizon, k_max=self.k_max,
-                      near_goal=self.near_goal, escape_radius=self.escape_radius,
-                      min_move=self.min_move, min_progress=self.min_progress, scale=self.scale,
-                      escape_horizons=self._escape_horizons_arg,
-                      escape_samples=self.escape_samples, goal_check=self.goal_check,
-                      cache=self.cache)
-        if "horizon" in changes and "near_goal" not in changes and self.near_goal == \
-                self.horizon - 1:  # the default follows the horizon
-            params["near_goal"] = None
+        (GoalReacher's parameters), sharing this one's prepared goals (the distances to each,
+        and the samples' scores where the horizon is the same): the distances to a goal do
+        not depend on the settings, so comparing them on the same goals costs one search per
+        goal. Returns the new policy."""
+        params = dict(k=self.k, horizon=self.horizon, k_max=self.k_max, scale=self.scale,
+                      goal_check=self.goal_check, cache=self.cache)
         unknown = sorted(set(changes) - set(params))
         if unknown:
             raise ValueError(f"variant takes GoalReacher's settings ({sorted(params)}); got "
@@ -257,18 +143,19 @@ class GoalReacher:
         if self._sources is None:
             self._sources = self.distance.sources(self.states_)
         new._sources, new._goals = self._sources, self._goals  # the same states, the same rows
+        if new.horizon == self.horizon:  # and the same scores
+            new._scores = self._scores
         return new
 
-    def __repr__(self):
+    def extra_repr(self):
         widen = f", k_max={self.k_max}" if self.k_max > self.k else ""
-        escape = (f", escape_radius={self.escape_radius:g}"
-                  if self.escape_radius is not None else "")
-        move = f", min_move={self.min_move:g}" if self.min_move is not None else ""
         scale = "" if isinstance(self.scale, str) and self.scale == "transitions" else (
             f", scale={self.scale!r}" if self.scale is None or isinstance(self.scale, str)
             else ", scale=<array>")
-        return (f"GoalReacher({self.distance!r}, k={self.k}{widen}, rule={self.rule!r}, "
-                f"horizon={self.horizon}, near_goal={self.near_goal:g}{escape}{move}{scale})")
+        return f"k={self.k}{widen}, horizon={self.horizon}{scale}"
+
+    def __repr__(self):
+        return f"GoalReacher({self.distance!r}, {self.extra_repr()})"
 
     # -- goals ------------------------------------------------------------------------------
     def _check_goals(self, goals, name="goal"):
@@ -290,50 +177,33 @@ class GoalReacher:
         return self
 
     def _distances(self, g):
-        """The distance from every distinct state (``states_``) to goal ``g``, cached per goal.
-        The scores are read from it for each step's candidates only: a goal then costs its
-        search alone, not passes over every sample (40 ms of a 0.33 s goal at 1M samples)."""
+        """What acting toward goal ``g`` reads, cached per goal: the distance from every
+        distinct state (``states_``) to it, and each sample's score (the least distance to
+        it over the sample's next ``horizon`` states). A step then reads its candidates'
+        entries alone, not passes over every sample."""
         key = g.tobytes()
-        if key in self._goals:
-            self._goals.move_to_end(key)
-            return self._goals[key]
+        if key in self._scores:
+            self._scores.move_to_end(key)
+            return self._goals[key], self._scores[key]
         t0 = time.perf_counter()
-        if self._sources is None:
-            self._sources = self.distance.sources(self.states_)
-        d = self._goals[key] = self._sources.to(g[None])[:, 0]
-        if len(self._goals) > self.cache:
-            self._goals.popitem(last=False)
+        if key in self._goals:  # searched by a variant of another horizon
+            d = self._goals[key]
+        else:
+            if self._sources is None:
+                self._sources = self.distance.sources(self.states_)
+            d = self._goals[key] = self._sources.to(g[None])[:, 0]
+        score = self._scores[key] = _window_min(d[self._next_row], self.horizon,
+                                                self._run_end)
+        for cache in (self._goals, self._scores):
+            cache.move_to_end(key)
+            while len(cache) > self.cache:
+                cache.popitem(last=False)
         self.goal_seconds_ += time.perf_counter() - t0
-        return d
-
-    def _score(self, d, cand):
-        """The rule's score of candidate samples ``cand`` (any shape) from the distances ``d``
-        of :meth:`_distances`; lower is better."""
-        if self.rule == "closest":  # the least over each candidate's next horizon states
-            rows = np.minimum(cand[..., None] + np.arange(self.horizon),
-                              self._ahead[cand][..., None])
-            return d[self._next_row[rows]].min(axis=-1)
-        score = d[self._next_row[self._ahead[cand]]]
-        if self.rule == "progress":
-            with np.errstate(invalid="ignore"):  # inf - inf: neither reaches the goal
-                score = score - d[self._obs_row[cand]]
-            score = np.where(np.isnan(score), np.inf, score)
-        return score
+        return d, score
 
     # -- acting -----------------------------------------------------------------------------
-    def _nearest(self, z, k, moving=False):
-        """The ``k`` samples nearest to scaled states ``z`` (``(n, k)``, or ``(k,)`` for one
-        state); ``moving``: of those that move ``min_move``."""
-        tree, rows = self._moving if moving else (self.tree_, None)
-        k = min(k, tree.n)
-        _, c = tree.query(z, k=k)
-        c = np.asarray(c).reshape(np.shape(z)[:-1] + (k,))
-        return c if rows is None else rows[c]
-
     def choose(self, obs, goal):
         """The sample whose action :meth:`act` copies, for each row: ``(n,)`` sample indices.
-        With ``escape_radius`` set, each call is a step of the rows' episodes: it moves their
-        escapes on.
 
         Shape:
             obs ``(n, d)``, goal ``(n, d)`` or ``(d,)`` -> ``(n,)``.
@@ -347,158 +217,27 @@ class GoalReacher:
                              f"{len(G)} goals")
         z = X / self.scale_
         out = np.empty(len(X), np.int64)
-        free = np.ones(len(X), bool)  # rows not on an escape's path
-        if max(self._paths.keys() | self._waits.keys() | self._marks.keys(),
-               default=-1) >= len(X):
-            self.reset()  # another batch: its rows are others
-        for i in list(self._paths):
-            j = self._follow(i, z[i], G[i])
-            if j >= 0:
-                out[i], free[i] = j, False
         goals, which = np.unique(G, axis=0, return_inverse=True)
         for gi, g in enumerate(goals):
-            rows = np.flatnonzero((which.reshape(-1) == gi) & free)
-            stuck, here = self._choose(z, rows, g, out)
-            if self.escape_radius is not None:
-                key = g.tobytes()
-                far = dict(zip(rows.tolist(), here.tolist()))  # each row's distance now
-                stuck = set(stuck.tolist()) | self._stalled(rows, here, key)
-                for i in rows.tolist():  # a failed search's wait counts the row's steps
-                    wait = self._waits.get(i)
-                    if wait is not None:
-                        wait[1] -= 1
-                        if wait[0] != key or wait[1] < 0:
-                            del self._waits[i]
-                for i in sorted(stuck):
-                    if i not in self._waits:
-                        self._escape(i, z[i], G[i], g, far[i], out)
+            self._choose(z, np.flatnonzero(which.reshape(-1) == gi), g, out)
         return out
-
-    def reset(self):
-        """Forget the escapes under way (a new episode); returns ``self``."""
-        self._paths.clear()
-        self._waits.clear()
-        self._marks.clear()
-        return self
-
-    def _stalled(self, rows, here, key):
-        """The rows whose distance to the goal fell by less than ``min_progress * horizon``
-        over their last ``horizon`` steps: the candidates promised progress that the copied
-        actions did not make (an agent pressed into a corner)."""
-        out = set()
-        for i, h in zip(rows.tolist(), here.tolist()):
-            m = self._marks.get(i)
-            if m is None or m[0] != key:
-                self._marks[i] = [key, 0, h]
-                continue
-            m[1] += 1
-            if m[1] >= self.horizon:
-                if not h <= m[2] - self.min_progress * self.horizon:
-                    out.add(i)
-                self._marks[i] = [key, 0, h]
-        return out
-
-    # an escape's path: its episode's rows from `row` to `end`; each step steers toward the
-    # state _LEAD rows past the agent's place on it (the nearest of the next _WINDOW rows)
-    _LEAD, _WINDOW = 5, 20
-
-    def _escape(self, i, zi, goal, g, here, out):
-        """Start an escape for row ``i`` (scaled state ``zi``, ``here`` from the goal by its
-        nearest candidates) if one promises progress."""
-        d = self._distances(g)
-        ball = np.sort(self.tree_.query_ball_point(zi, self.escape_radius * self.step_))
-        if len(ball):
-            # an episode's first row within the radius: a hover cluster holds a few episodes
-            # of many rows each, and the episodes that leave it would be drawn rarely (rows
-            # and runs ascend together, so the sorted rows need no second sort)
-            run = self._run[ball]
-            ball = ball[np.r_[True, run[1:] != run[:-1]]]
-        if len(ball) > self.escape_samples:
-            ball = ball[np.linspace(0, len(ball) - 1, self.escape_samples).astype(np.int64)]
-        if not len(ball):
-            self._waits[i] = [goal.tobytes(), self.horizon]
-            return
-        best = None
-        for h, ahead in zip(self.escape_horizons, self._escape_ahead):
-            s = d[self._next_row[ahead[ball]]]
-            s[ahead[ball] - ball < self.horizon] = np.inf  # a path shorter than the look-ahead
-            j = int(np.argmin(s))
-            # the base rule's bar: a bar growing with h would bar every path near the goal
-            if s[j] <= here - self.min_progress * self.horizon and (best is None or
-                                                                    s[j] < best[0]):
-                best = (s[j], ball[j], ahead[ball[j]], h)
-        if best is None:  # the search is the step's dearest part: not again at once
-            self._waits[i] = [goal.tobytes(), self.horizon]
-            return
-        self._paths[i] = dict(goal=goal.tobytes(), row=int(best[1]), end=int(best[2]),
-                              left=2 * best[3])
-        self._marks.pop(i, None)  # progress is measured afresh after the path
-        j = self._follow(i, zi, goal)
-        if j >= 0:
-            out[i] = j
-
-    def _follow(self, i, zi, goal):
-        """The sample whose action keeps row ``i`` on its escape's path, or -1 where the path
-        ended (reached, out of time, no longer followed, or another goal)."""
-        p = self._paths[i]
-        p["left"] -= 1
-        if p["goal"] != goal.tobytes() or p["left"] < 0:
-            del self._paths[i]
-            return -1
-        lo = p["row"]
-        rows = np.arange(lo, min(p["end"], lo + self._WINDOW) + 1)
-        m = rows[np.argmin(((self._z[rows] - zi) ** 2).sum(1))]
-        # the path ends, or the agent has not moved along it for _WINDOW steps (a wall
-        # between it and the path that the candidates' moves do not get round)
-        p["still"] = 0 if m > lo else p.get("still", 0) + 1
-        if m + self._LEAD > p["end"] or p["still"] > self._WINDOW:
-            if p["still"] > self._WINDOW:  # not followed: no new search at once
-                self._waits[i] = [p["goal"], self.horizon]
-            del self._paths[i]
-            return -1
-        p["row"] = int(m)
-        target = self._z_next[m + self._LEAD]
-        cand = self._nearest(zi, self.k)
-        # where each candidate's move would take the agent (its move from here, not from
-        # where the candidate was: a far candidate's own successor says little)
-        lands = zi + self._z_next[cand] - self._z[cand]
-        return int(cand[np.argmin(((lands - target) ** 2).sum(1))])
 
     def _choose(self, z, rows, g, out):
-        """Fill ``out[rows]`` for the rows of ``z`` (scaled states) heading to goal ``g``;
-        returns the rows where no candidate promises progress (none near the goal) and each
-        row's distance to the goal (by its nearest candidates)."""
-        d = self._distances(g)
+        """Fill ``out[rows]`` for the rows of ``z`` (scaled states) heading to goal ``g``."""
+        d, score = self._distances(g)
         k = self.k
-        here0 = None
         while len(rows):
             k = min(k, self.tree_.n)
-            cand = self._nearest(z[rows], k)
+            _, cand = self.tree_.query(z[rows], k=k)
+            cand = np.asarray(cand).reshape(len(rows), k)
             here = d[self._obs_row[cand]].min(axis=1)  # how far the goal is, by the nearest
-            if here0 is None:
-                here0 = here
-            s = self._score(d, cand)
-            # near the goal: by the successor alone (a widened row is never near)
-            near = (here <= self.near_goal) if k == self.k else np.zeros(len(rows), bool)
-            s[near] = d[self._next_row[cand[near]]]
-            top = s.min(axis=1)
+            s = score[cand]
             out[rows] = cand[np.arange(len(rows)), np.argmin(s, axis=1)]  # ties: the nearest
-            bar = np.broadcast_to((0 if self.rule == "progress" else here)
-                                  - self.min_progress * self.horizon, here.shape)
-            stuck = ~((top <= bar) | near) | np.isinf(top)
+            top = s.min(axis=1)
+            stuck = ~(top < here)  # no candidate gets nearer: a cluster that stands still
             if k >= min(self.k_max, self.tree_.n):
-                if self._moving is not None and stuck.any():
-                    # the nearest samples that move join the candidates of a stuck row
-                    st = np.flatnonzero(stuck)
-                    both = np.concatenate([cand[st], self._nearest(z[rows[st]], self.k,
-                                                                   moving=True)], axis=1)
-                    sb = self._score(d, both)
-                    out[rows[st]] = both[np.arange(len(st)), np.argmin(sb, axis=1)]
-                    top = sb.min(axis=1)
-                    stuck[st] = ~(top <= bar[st]) | np.isinf(top)
-                return rows[stuck], here0
+                return
             rows, k = rows[stuck], 2 * k  # widen where no candidate promises the progress
-        return rows, (np.empty(0) if here0 is None else here0)
 
     def act(self, obs, goal):
         """The copied action toward ``goal``.
@@ -529,12 +268,8 @@ class GoalReacher:
         return dict(distance=object_payload(self.distance, "the GoalReacher's distance"),
                     transitions=self.transitions._payload(), scale=tensors(self.scale_),
                     params_version=_PARAMS_VERSION,
-                    params=dict(k=self.k, rule=self.rule, horizon=self.horizon,
-                                cache=self.cache, k_max=self.k_max,
-                                min_progress=self.min_progress, near_goal=self.near_goal,
-                                escape_radius=self.escape_radius,
-                                escape_horizons=list(self.escape_horizons),
-                                escape_samples=self.escape_samples, min_move=self.min_move))
+                    params=dict(k=self.k, horizon=self.horizon, k_max=self.k_max,
+                                cache=self.cache))
 
     @classmethod
     def _from_payload(cls, data, device=None):
@@ -542,29 +277,26 @@ class GoalReacher:
         params = dict(data["params"])
         scale = arrays(data["scale"])
         version = data.get("params_version", 1)
-        if version > _PARAMS_VERSION:
-            raise ValueError(f"GoalReacher parameters of version {version}, newer than this "
-                             f"tsdl_torch reads ({_PARAMS_VERSION}); upgrade tsdl_torch")
-        if version == 1:  # raw states unless a scale was given; radii in those units
-            scale = np.ones(tr.state_dim) if scale is None else scale
-            step = _median_step(tr, scale)
-            converted = [n for n in ("escape_radius", "min_move") if params.get(n) is not None]
-            for n in converted:
-                params[n] = params[n] / step
-            warnings.warn(f"GoalReacher file of parameter version 1: converted "
-                          f"{', '.join(converted) or 'nothing'} to steps of the data "
-                          f"({step:.4g} units a step); save it again to keep the new form",
-                          UserWarning, stacklevel=2)
-        removed = sorted(set(params) - _SAVED_PARAMS)
-        if removed:  # parameters an earlier version had and this one dropped
-            warnings.warn(f"GoalReacher file: dropping parameter(s) {removed}, which this "
-                          f"version no longer has", UserWarning, stacklevel=2)
-            params = {k: v for k, v in params.items() if k in _SAVED_PARAMS}
+        if not isinstance(version, int) or version > _PARAMS_VERSION:
+            raise ValueError(f"GoalReacher file of parameter version {version!r}: this "
+                             f"tsdl_torch reads versions 1 to {_PARAMS_VERSION}; upgrade it")
+        if version == 1 and scale is None:  # version 1 searched raw states by default
+            scale = np.ones(tr.state_dim)
+        dropped = sorted(n for n in params if n in _REMOVED)
+        unknown = sorted(set(params) - set(_SAVED) - set(_REMOVED))
+        if unknown:
+            raise ValueError(f"GoalReacher file of parameter version {version} holds "
+                             f"parameters {unknown} that no version had")
+        if dropped:
+            warnings.warn(f"GoalReacher file of parameter version {version}: dropping "
+                          f"{', '.join(dropped)}, which version {_PARAMS_VERSION} no longer "
+                          f"has (the policy acts by its remaining settings); save it again "
+                          f"to keep the new form", UserWarning, stacklevel=2)
+        params = {n: v for n, v in params.items() if n in _SAVED}
         return cls(object_from_payload(data["distance"], device), tr, scale=scale, **params)
 
 
-_SAVED_PARAMS = {"k", "rule", "horizon", "cache", "k_max", "min_progress", "near_goal",
-                 "escape_radius", "escape_horizons", "escape_samples", "min_move"}
+_SAVED = ("k", "horizon", "k_max", "cache")
 
 
 def _search_scale(tr, scale):
@@ -587,11 +319,6 @@ def _search_scale(tr, scale):
     return arr
 
 
-def _median_step(tr, scale):
-    moves = np.sqrt((((tr.next_observations - tr.observations) / scale) ** 2).sum(1))
-    return float(np.median(moves[moves > 0])) if (moves > 0).any() else 1.0
-
-
 def _run_ends(tr):
     """The last row of each row's chained run (its episode's rows in order): rows i and i + 1
     chain when i + 1's observation is i's next one, in one episode that goes on."""
@@ -604,16 +331,20 @@ def _run_ends(tr):
     return breaks[np.searchsorted(breaks, np.arange(n))]
 
 
-def _later(tr, horizon, run_end=None):
-    """For each row, the row whose next observation is ``horizon`` transitions after the row's
-    observation in its episode (``horizon - 1`` rows on, or the last row of its chained run;
-    ``run_end``: :func:`_run_ends`, when the caller has it)."""
-    n = len(tr)
-    if horizon == 1:
-        return np.arange(n)
-    if run_end is None:
-        run_end = _run_ends(tr)
-    return np.minimum(np.arange(n) + horizon - 1, run_end)
+def _window_min(v, horizon, run_end):
+    """``out[i] = min(v[i : min(i + horizon, run_end[i] + 1)])``: the least of each row's
+    next ``horizon`` values within its run, by doubling windows (log2(horizon) passes over
+    the rows, not horizon)."""
+    n = len(v)
+    i = np.arange(n)
+    m, width = v.copy(), 1  # m[i]: the least over i .. min(i + width - 1, run_end[i])
+    while 2 * width <= horizon:
+        m = np.minimum(m, m[np.minimum(i + width, run_end)])
+        width *= 2
+    if width == horizon:
+        return m
+    last = np.minimum(i + horizon - 1, run_end)  # two windows of `width` cover the rest
+    return np.minimum(m, m[np.maximum(i, last - width + 1)])
 
 
 # -- OGBench's evaluation protocol ------------------------------------------------------------

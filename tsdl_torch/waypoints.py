@@ -61,8 +61,6 @@ class WaypointDistance(_Saveable, Distance):
         The hops among waypoints (row: from, column: to), finite ones only.
     """
 
-    graph_search = True  # a shortest chain through the waypoints' graph
-
     def __init__(self, distance, waypoints, k=16, scale=None):
         if not isinstance(distance, Distance):
             raise ValueError(f"distance must be a tsdl_torch Distance; got "

@@ -8,7 +8,9 @@ Runs 6 episodes of the task (``episodes=N`` for more) with the config's network 
 goal job's: escapes within 1 unit and moving samples unless an override says otherwise), and prints each episode's end with the network's and the exact
 graph's distance to the goal there, the positions every 50 steps of the failed ones, and each
 escape search: where it ran and the path it chose (its rows and the state it leads to), or
-None. Written against the current code.
+None. Frozen: it runs against commit 1c2f4b2 (``git worktree add /tmp/old 1c2f4b2``), whose
+GoalReacher still had the escapes; the validation tasks of issue 31 showed that they did not
+pay, and they went (docs/design.md, "One goal policy, chosen on validation tasks").
 """
 import sys, numpy as np
 from pathlib import Path

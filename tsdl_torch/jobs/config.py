@@ -219,10 +219,8 @@ class GoalJobConfig(DatasetJobConfig):
                                "(0: none)", low=0)
     validation_episodes: int = _f(1, "episodes per validation task", low=1)
     task_seed: int = _f(0, "seed of the validation tasks", low=0)
-    # The policies are the library's defaults (GoalReacher(distance, transitions): the settings
-    # of GoalReacher.PRESETS for the distance's kind, chosen on validation tasks); variants
-    # run with bench/goal_variants.py. A chained network is a graph search: it takes the
-    # graph preset
+    # The policies are the library's defaults (GoalReacher(distance, transitions), chosen on
+    # validation tasks); variants run with bench/goal_variants.py
     waypoints: int = _f(0, "chain the neural (and L2) distance through this many waypoints "
                         "drawn from the dataset (tsdl_torch.WaypointDistance; 0: off)", low=0)
     waypoint_k: int = _f(default_of(WaypointDistance, "k"), "L2-nearest waypoints a state "

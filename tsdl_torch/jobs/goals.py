@@ -62,11 +62,7 @@ def policies(cfg, tr, run_dir):
 def settings_of(policy):
     """A GoalReacher's settings as one short string (a goals.csv column)."""
     p = policy
-    parts = [p.rule, f"k{p.k}", f"kmax{p.k_max}", f"h{p.horizon}", f"near{p.near_goal:g}"]
-    if p.escape_radius is not None:
-        parts.append(f"escape{p.escape_radius:g}")
-    if p.min_move is not None:
-        parts.append(f"move{p.min_move:g}")
+    parts = [f"k{p.k}", f"kmax{p.k_max}", f"h{p.horizon}"]
     if not (isinstance(p.scale, str) and p.scale == "transitions"):
         parts.append(f"scale{p.scale if p.scale is None or isinstance(p.scale, str) else '*'}")
     return " ".join(parts)
