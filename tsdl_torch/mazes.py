@@ -389,7 +389,7 @@ def oracle_subgoal(env_name, xy, goal_xy):
 # Dataset collection
 # --------------------------------------------------------------------------------------------
 
-def collect_dataset(env_name, dataset_type, n_episodes, episode_steps, noise=0.5, seed=0,
+def collect_dataset(env_name, dataset_type, n_episodes, episode_steps, noise=NOISE, seed=0,
                     progress=False, *, first_episode=0):
     """A PointMaze dataset of OGBench's noisy BFS oracle, by OGBench's protocol.
 
