@@ -114,8 +114,9 @@ def report(path):
             mean = np.mean(full, axis=0)
             out.append(f"| mean of {len(full)} | " + " | ".join(f"{m:.1f}" for m in mean)
                        + " | |")
-            out.append("| - default | " + " | ".join(f"{m - mean[0]:+.1f}" for m in mean)
-                       + " | |")
+            if variants[0] == "default":
+                out.append("| - default | " + " | ".join(f"{m - mean[0]:+.1f}" for m in mean)
+                           + " | |")
         out.append("")
     md = path.with_suffix(".md")
     md.write_text("\n".join(out))
