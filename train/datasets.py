@@ -11,21 +11,12 @@ from the results files already there.
 """
 import sys
 
-from tsdl_torch.config import parse_args
 from tsdl_torch.jobs.config import DatasetJobConfig
-from tsdl_torch.jobs.datasets import results_root, run_dataset, write_report
+from tsdl_torch.jobs.datasets import job_main, run_dataset, write_report
 
 
 def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    report = "--report" in argv
-    cfg = parse_args(DatasetJobConfig, [a for a in argv if a != "--report"],
-                     description=__doc__)
-    if report:
-        print(write_report(results_root(cfg)))
-        return 0
-    run_dataset(cfg)
-    return 0
+    return job_main(DatasetJobConfig, run_dataset, write_report, argv, __doc__)
 
 
 if __name__ == "__main__":

@@ -9,21 +9,13 @@ on OGBench's five evaluation tasks, 50 episodes a task; writes TensorBoard event
 """
 import sys
 
-from tsdl_torch.config import parse_args
 from tsdl_torch.jobs.config import GoalJobConfig
-from tsdl_torch.jobs.datasets import results_root
+from tsdl_torch.jobs.datasets import job_main
 from tsdl_torch.jobs.goals import run_goals, write_report
 
 
 def main(argv=None):
-    argv = list(sys.argv[1:] if argv is None else argv)
-    report = "--report" in argv
-    cfg = parse_args(GoalJobConfig, [a for a in argv if a != "--report"], description=__doc__)
-    if report:
-        print(write_report(results_root(cfg)))
-        return 0
-    run_goals(cfg)
-    return 0
+    return job_main(GoalJobConfig, run_goals, write_report, argv, __doc__)
 
 
 if __name__ == "__main__":

@@ -125,14 +125,10 @@ class QuasimetricJobConfig(TrainConfig):
                     fourier_scale=self.fourier_scale)
 
 
-def _env_choices():
-    from .. import manipulation, mazes
-    return tuple(mazes.ENV_NAMES) + tuple(manipulation.ENV_NAMES)
-
-
-def _type_choices():
-    from .. import manipulation, mazes
-    return tuple(mazes.DATASET_TYPES) + tuple(manipulation.DATASET_TYPES)
+def _family_choices(attr):
+    """Every family's ``env_names`` or ``dataset_types`` (tsdl_torch.jobs.families)."""
+    from .families import FAMILIES
+    return tuple(x for f in FAMILIES for x in getattr(f, attr))
 
 
 @dataclass
@@ -145,9 +141,9 @@ class DatasetJobConfig(QuasimetricJobConfig):
 
     env: str = _f("pointmaze-medium-v0", "OGBench environment id: a PointMaze "
                   "(tsdl_torch.mazes) or a manipulation environment (tsdl_torch.manipulation)",
-                  choices=_env_choices())
+                  choices=_family_choices("env_names"))
     dataset_type: str = _f("navigate", "OGBench's recipe: navigate or stitch (mazes), play or "
-                           "noisy (manipulation)", choices=_type_choices())
+                           "noisy (manipulation)", choices=_family_choices("dataset_types"))
     n_episodes: Optional[int] = _f(None, "episodes (default: OGBench's recipe: navigate 1000, "
                                    "giant 500, stitch 5000; manipulation 1000)", low=1)
     episode_steps: Optional[int] = _f(None, "steps per episode (default: the recipe's: 1001, "

@@ -30,6 +30,7 @@ import contextlib
 import json
 import math
 import resource
+import sys
 import time
 from pathlib import Path
 
@@ -39,7 +40,7 @@ from .. import collection
 from .._io import atomic_path, write_json
 from .._threads import set_threads
 from ..checkpoint import load
-from ..config import config_dict, subconfig
+from ..config import config_dict, parse_args, subconfig
 from ..data import Transitions
 from ..distances import GraphDistance, L2Distance
 from ..graph import TSDLGraph
@@ -276,6 +277,19 @@ def saved_network(path, cfg):
             f", but the config asks for {', '.join(f'{k}={want[k]!r}' for k in changed)}: give "
             f"the run another run_name, or delete {path} to fit the network again")
     return model
+
+
+def job_main(config_cls, run, write_report, argv=None, description=None):
+    """The command line of the dataset and goal jobs: run the job on the parsed config, or
+    with ``--report`` write the family's report from its results folder. Returns 0."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    report = "--report" in argv
+    cfg = parse_args(config_cls, [a for a in argv if a != "--report"], description=description)
+    if report:
+        print(write_report(results_root(cfg)))
+    else:
+        run(cfg)
+    return 0
 
 
 def graph_settings(cfg):
