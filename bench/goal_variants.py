@@ -41,7 +41,7 @@ KEY = ("dataset", "seed", "distance", "variant", "tasks", "n_tasks", "task_seed"
        "goal_seed")
 COLUMNS = KEY + ("success", "detail", "steps_to_success", "ms_per_step", "seconds")
 #: (parameter, its "off" value) of each heuristic, as the ablation turns it off
-KNOBS = {"horizon": 1, "k_max": None}
+KNOBS = {"horizon": 1, "k_max": None, "escape_radius": None}
 
 
 def _yaml(value):

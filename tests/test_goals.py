@@ -8,9 +8,9 @@ from tsdl_torch import mazes
 from tsdl_torch.goals import GoalReacher, evaluate_goals
 from conftest import make_batch
 
-#: one-step look-ahead, no widening, raw states: the baseline rule whose mechanisms the tests
-#: below switch on one at a time
-BASE = dict(horizon=1, k_max=None, scale=None)
+#: one-step look-ahead, no widening, no escapes, raw states: the baseline rule whose mechanisms
+#: the tests below switch on one at a time
+BASE = dict(horizon=1, k_max=None, scale=None, escape_radius=None)
 
 
 def reacher(distance, tr, **changes):
@@ -212,14 +212,83 @@ def test_the_defaults_are_one_policy_for_every_distance():
     dists = (T.GraphDistance(T.TSDLGraph.build(tr, 0.5)), T.L2Distance(),
              T.QuasimetricDistance(1, latent_dim=8, hidden=8),
              T.WaypointDistance(T.L2Distance(), tr.observations[::2], k=2))
-    settings = {(p.k, p.horizon, p.k_max, p.scale) for p in (GoalReacher(d, tr) for d in dists)}
-    assert settings == {(16, 20, 1024, "transitions")}
-    pol = GoalReacher(dists[0], tr, horizon=3, k_max=None)
-    assert (pol.horizon, pol.k_max) == (3, 16)
+    settings = {(p.k, p.horizon, p.k_max, p.scale, p.escape_radius, p._escape_h)
+                for p in (GoalReacher(d, tr) for d in dists)}
+    assert settings == {(16, 20, 1024, "transitions", 5.0, (40, 80, 160))}
+    pol = GoalReacher(dists[0], tr, horizon=3, k_max=None, escape_radius=None)
+    assert (pol.horizon, pol.k_max, pol._escape_h) == (3, 16, (6, 12, 24))
     assert "horizon=3" in repr(pol) and "k_max" not in repr(pol)
-    for gone in ("rule", "near_goal", "escape_radius", "min_move", "min_progress"):
+    assert "escape_radius=None" in repr(pol)
+    for bad in (0, -1.0, "far"):
+        with pytest.raises(ValueError, match="escape_radius"):
+            GoalReacher(dists[0], tr, escape_radius=bad)
+    for bad in ((), (0,), "40"):
+        with pytest.raises(ValueError, match="escape_horizons"):
+            GoalReacher(dists[0], tr, escape_horizons=bad)
+    for gone in ("rule", "near_goal", "min_move", "min_progress"):
         with pytest.raises(TypeError, match=gone):
             GoalReacher(dists[0], tr, **{gone: None})
+
+
+class Pocket(T.Distance):
+    """A misleading distance to a goal at x = 10 (as a network's across a wall): a pocket at
+    x = 0 that every step out of looks worse, until x = 6."""
+
+    dim = 1
+
+    def pairwise(self, X, Y):
+        x = np.asarray(X, float)[:, :1]
+        d = np.where(x < 6, 1 + np.abs(x), 10 - x)
+        return np.repeat(d, len(np.atleast_2d(Y)), axis=1)
+
+
+def pocket_world():
+    """x on a grid of 0.5 in [-10, 10]: an episode that walks right across it (action 1), one
+    that walks left (action 2), and a sample standing still (action 0) at every point, each its
+    own episode."""
+    grid = np.arange(-10, 10.01, 0.5)
+    obs = np.r_[grid[:-1], grid[:0:-1], grid]
+    nxt = np.r_[grid[1:], grid[-2::-1], grid]
+    act = np.r_[np.ones(40, int), np.full(40, 2), np.zeros(len(grid), int)]
+    episodes = np.r_[np.zeros(40, int), np.ones(40, int), 2 + np.arange(len(grid))]
+    n = len(obs)
+    return T.Transitions(obs[:, None], act, np.zeros(n), nxt[:, None], np.zeros(n, bool),
+                         np.zeros(n, bool), n_actions=3, episodes=episodes)
+
+
+def walk(policy, x=0.0, steps=150):
+    """Steps of the pocket world from ``x`` toward x = 10; whether it got there."""
+    if hasattr(policy, "reset"):
+        policy.reset()
+    for _ in range(steps):
+        x = float(np.clip(x + (0.0, 0.5, -0.5)[policy.act([x], [10.0])], -10, 10))
+        if x >= 10:
+            return True
+    return False
+
+
+def test_escapes_follow_an_episode_out_of_a_trap():
+    tr = pocket_world()
+    # every candidate near 0 scores no better than staying (widening does not help)
+    assert not walk(reacher(Pocket(), tr, k=4, k_max=64))
+    pol = reacher(Pocket(), tr, k=4, escape_radius=5.0, escape_horizons=(40,))
+    assert pol.step_ == 0.5  # the radius is in steps: 2.5 here
+    assert walk(pol)
+    # the escape is the row's state: a path under way, which reset forgets
+    pol.reset().act([0.0], [10.0])
+    assert list(pol._paths) == [0]
+    assert pol.reset()._paths == {}
+    # no episode within the radius leads as near as here in a look-ahead this short: none
+    # is taken, and the search waits `horizon` steps before it is tried again
+    short = reacher(Pocket(), tr, k=4, escape_radius=5.0, escape_horizons=(2,))
+    assert not walk(short)
+    assert 0 in short._waits and short._paths == {}
+    # a batch keeps one path per row, each toward its own goal
+    both = reacher(Pocket(), tr, k=4, escape_radius=5.0, escape_horizons=(40,))
+    X = np.array([[0.0], [0.0]])
+    for _ in range(150):
+        X = np.clip(X + np.array([0.0, 0.5, -0.5])[both.act(X, [10.0])][:, None], -10, 10)
+    assert (X[:, 0] == 10).all()
 
 
 def test_the_search_runs_in_transition_units_so_rare_features_weigh_more():
@@ -280,15 +349,16 @@ def test_variants_share_the_prepared_goals():
 
 def test_files_of_earlier_parameter_versions_load_with_a_warning(tmp_path):
     tr = line_world()
-    pol = GoalReacher(T.L2Distance(), tr, k=4, horizon=2, scale=None)
+    pol = GoalReacher(T.L2Distance(), tr, k=4, horizon=2, scale=None, escape_radius=3.0)
     pol.save(tmp_path / "p.pt")
     data = torch.load(tmp_path / "p.pt", weights_only=True)
     X = np.arange(10.0)[:, None] + 0.2
+    escapes = dict(escape_radius=3.0, escape_horizons=None, escape_samples=1024)
     # version 2 (and 1) had rules, near_goal, escapes, min_move and min_progress; version 1
-    # also wrote no version and meant raw states by scale None
-    removed = dict(rule="closest", near_goal=1.0, escape_radius=2.0, escape_horizons=[4, 8],
-                   escape_samples=64, min_move=0.1, min_progress=0.25)
-    for version in (1, 2):
+    # also wrote no version, meant raw states by scale None and its escape radius in them
+    removed = dict(rule="closest", near_goal=1.0, min_move=0.1, min_progress=0.25)
+    for version, match in ((1, "escape_horizons, escape_radius, escape_samples, min_move"),
+                           (2, "min_move, min_progress, near_goal, rule")):
         old = dict(data, params=dict(data["params"], **removed))
         if version == 1:
             del old["params_version"]
@@ -296,16 +366,21 @@ def test_files_of_earlier_parameter_versions_load_with_a_warning(tmp_path):
         else:
             old["params_version"] = 2
         torch.save(old, tmp_path / "old.pt")
-        with pytest.warns(UserWarning, match=rf"parameter version {version}: dropping "
-                                             r"escape_horizons, escape_radius.*rule"):
+        with pytest.warns(UserWarning, match=rf"parameter version {version}: dropping {match}"):
             back = T.load(tmp_path / "old.pt")
         assert (back.k, back.horizon) == (4, 2)
+        assert back.escape_radius == (None if version == 1 else 3.0)
         np.testing.assert_array_equal(back.scale_, np.ones(1))
         np.testing.assert_array_equal(back.act(X, [7.0]), pol.act(X, [7.0]))
+    # version 3 had no escapes: its files act as they did, without them
+    v3 = dict(data, params_version=3, params={n: v for n, v in data["params"].items()
+                                              if n not in escapes})
+    torch.save(v3, tmp_path / "v3.pt")
+    assert T.load(tmp_path / "v3.pt").escape_radius is None
     for bad, match in ((dict(data, params_version=99), "version 99: this tsdl_torch reads "
-                                                       "versions 1 to 3"),
+                                                       "versions 1 to 4"),
                        (dict(data, params=dict(data["params"], knob=3)),
-                        r"version 3 holds parameters \['knob'\] that no version had")):
+                        r"version 4 holds parameters \['knob'\] that no version had")):
         torch.save(bad, tmp_path / "bad.pt")
         with pytest.raises(ValueError, match=match):
             T.load(tmp_path / "bad.pt")

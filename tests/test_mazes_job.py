@@ -93,7 +93,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert all(0 <= float(r["success"]) <= 1 for r in rows)
     assert {r["policy"] for r in rows} == {"reacher"}
     # the library's defaults, one policy for both distances
-    assert rows[0]["settings"] == rows[2]["settings"] == "k16 kmax1024 h20"
+    assert rows[0]["settings"] == rows[2]["settings"] == "k16 kmax1024 h20 esc5"
     assert "cells:" in rows[0]["detail"] and len(rows[1]["detail"].split()) == 5
     assert all((tmp_path / "results" / f"{stem}_{d}_goals.png").exists()
                for d in ("exact", "neural"))
@@ -114,7 +114,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     rows = rows_of(trial / "results" / "goals.csv")
     assert [(r["distance"], r["tasks"]) for r in rows] == [
         ("neural + 40 waypoints", "validation"), ("neural + 40 waypoints", "evaluation")]
-    assert rows[0]["settings"] == "k16 kmax1024 h20"
+    assert rows[0]["settings"] == "k16 kmax1024 h20 esc5"
     # the reports of both jobs, from their result files (another dataset seed's too)
     (tmp_path / "results" / f"{stem}-seed2.json").write_text(
         (tmp_path / "results" / f"{stem}.json").read_text())

@@ -22,13 +22,13 @@ from .checkpoint import (arrays, load_object, object_from_payload, object_payloa
 from .data import Transitions
 from .distances import Distance
 
-# 1: scale None searched raw states; 2: rule, near_goal, escapes, min_move and min_progress
-# (dropped in 3: no validation task showed them to pay; docs/goals.md,
+# 1: scale None searched raw states, escape_radius in its units; 2: rule, near_goal, escapes,
+# min_move and min_progress; 3: all of them dropped; 4: the escapes back, on by default (the
+# validation tasks of the networks show them to pay: docs/goals.md,
 # results/pointmaze/ablation.md)
-_PARAMS_VERSION = 3
+_PARAMS_VERSION = 4
 #: parameters of earlier versions that this one drops when it loads their files
-_REMOVED = ("rule", "near_goal", "escape_radius", "escape_horizons", "escape_samples",
-            "min_move", "min_progress")
+_REMOVED = ("rule", "near_goal", "min_move", "min_progress")
 
 
 @register("GoalReacher")
@@ -40,7 +40,10 @@ class GoalReacher:
     distance to g of its next ``horizon`` states in its episode; the policy copies the
     action of the best one (a continuous action as it is). Where none of them
     promises progress (no score below the nearest candidates' own distance to g), the
-    candidates widen, doubling ``k`` up to ``k_max``.
+    candidates widen, doubling ``k`` up to ``k_max``. Where even the widest promise none,
+    or the distance to g grew over the last ``horizon`` steps, the policy *escapes*: it
+    follows, for a while, the dataset episode near s that gets nearest to g over a longer
+    look-ahead (``escape_radius``).
     What a goal needs (the distance from every state of the data to it: one search of the
     reversed graph, or one batched network call, then each sample's score) is computed once
     per goal and cached.
@@ -74,6 +77,24 @@ class GoalReacher:
         that a feature that moves every step (a robot's arm) weighs less than one that moves
         rarely (a cube, a button) and a candidate shares the agent's slow features; "std":
         each feature's standard deviation; None: the states as given.
+    escape_radius : float > 0 or None
+        The escapes' reach, in steps (``step_``: the median length of a transition in the
+        search's units, so that it means the same in any state space). At a trap (above),
+        the samples within this radius of s, one per episode, are scored by the state ``h``
+        transitions after each, for each ``h`` of ``escape_horizons``; if the best is no
+        farther from g than s, the policy follows that sample's episode to that state (each
+        step copies the candidate whose move, made from the agent's state, lands nearest to
+        the episode's state a few transitions ahead of the agent's place on it), then acts
+        toward g again. A search that finds no path is not repeated for ``horizon`` steps; a
+        path is left after ``2 * h`` steps, when the goal changes, on :meth:`reset`
+        (``evaluate_goals`` calls it at each episode's start) or when the agent has not
+        moved along it for 20 steps. A trap is a cluster of samples that stand still (a
+        data-collecting agent at its own goal) or a network's underestimate across a wall.
+        The policy is then stateful: each row of a batch keeps its own path. None: off.
+    escape_horizons : sequence of int >= 1, optional
+        The escapes' look-aheads. Default ``(2 * horizon, 4 * horizon, 8 * horizon)``.
+    escape_samples : int >= 1
+        The most samples an escape scores (evenly spread over those within the radius).
     goal_check : callable, optional
         ``goal_check(goals)`` raises ``ValueError`` for goals that cannot be reached (for a
         maze, :func:`tsdl_torch.mazes.goal_check`); it is not saved with the policy.
@@ -88,12 +109,16 @@ class GoalReacher:
         The candidate search over the scaled samples.
     scale_ : ndarray (d,)
         The search's feature scale.
+    step_ : float
+        The median length of a moving transition in the search's units (the unit of
+        ``escape_radius``).
     goal_seconds_ : float
         Seconds spent preparing goals so far.
     """
 
     def __init__(self, distance, transitions, k=16, horizon=20, k_max=1024, scale="transitions",
-                 goal_check=None, cache=8):
+                 escape_radius=5.0, escape_horizons=None, escape_samples=1024, goal_check=None,
+                 cache=8):
         if not isinstance(distance, Distance):
             raise ValueError(f"distance must be a tsdl_torch Distance; got "
                              f"{type(distance).__name__}")
@@ -108,6 +133,19 @@ class GoalReacher:
         self.cache = check_scalar(cache, "cache", numbers.Integral, low=1)
         self.scale = scale
         self.scale_ = _search_scale(transitions, scale)
+        self.escape_radius = None if escape_radius is None else float(check_scalar(
+            escape_radius, "escape_radius", numbers.Real, low=0, low_inclusive=False))
+        self.escape_horizons = escape_horizons
+        if escape_horizons is None:
+            escape_horizons = (2 * self.horizon, 4 * self.horizon, 8 * self.horizon)
+        if (isinstance(escape_horizons, (str, bytes)) or not np.iterable(escape_horizons)
+                or len(escape_horizons) == 0):
+            raise ValueError(f"escape_horizons must be a non-empty sequence of integers >= 1 "
+                             f"or None; got {escape_horizons!r}")
+        self._escape_h = tuple(int(check_scalar(h, "escape_horizons", numbers.Integral, low=1))
+                               for h in escape_horizons)
+        self.escape_samples = check_scalar(escape_samples, "escape_samples", numbers.Integral,
+                                           low=1)
         if goal_check is not None and not callable(goal_check):
             raise ValueError(f"goal_check must be callable; got {type(goal_check).__name__}")
         self.goal_check = goal_check
@@ -120,11 +158,18 @@ class GoalReacher:
                                       axis=0, return_inverse=True)
         inv = inv.reshape(-1)
         self._obs_row, self._next_row = inv[:len(tr)], inv[len(tr):]
-        self.tree_ = cKDTree(tr.observations / self.scale_)
+        self._z, self._z_next = tr.observations / self.scale_, tr.next_observations / self.scale_
+        self.tree_ = cKDTree(self._z)
+        self.step_ = _median_step(self._z, self._z_next)
         self._sources = None
         self._goals = OrderedDict()  # goal -> distances of states_ (shared with variants)
         self._scores = OrderedDict()  # goal -> each sample's score
         self.goal_seconds_ = 0.0
+        self._paths = {}  # escapes under way: batch row -> its path (see _follow)
+        self._waits = {}  # batch row -> [goal, steps before it may search again]
+        self._marks = {}  # batch row -> [goal, steps since its mark, its distance then]
+        # the episode (chained run) of each row: an escape scores one row per episode
+        self._run = np.r_[0, np.cumsum(self._run_end[1:] != self._run_end[:-1])]
 
     def variant(self, **changes):
         """A GoalReacher on the same distance and transitions with some settings changed
@@ -133,7 +178,9 @@ class GoalReacher:
         not depend on the settings, so comparing them on the same goals costs one search per
         goal. Returns the new policy."""
         params = dict(k=self.k, horizon=self.horizon, k_max=self.k_max, scale=self.scale,
-                      goal_check=self.goal_check, cache=self.cache)
+                      escape_radius=self.escape_radius, escape_horizons=self.escape_horizons,
+                      escape_samples=self.escape_samples, goal_check=self.goal_check,
+                      cache=self.cache)
         unknown = sorted(set(changes) - set(params))
         if unknown:
             raise ValueError(f"variant takes GoalReacher's settings ({sorted(params)}); got "
@@ -152,7 +199,9 @@ class GoalReacher:
         scale = "" if isinstance(self.scale, str) and self.scale == "transitions" else (
             f", scale={self.scale!r}" if self.scale is None or isinstance(self.scale, str)
             else ", scale=<array>")
-        return f"k={self.k}{widen}, horizon={self.horizon}{scale}"
+        escape = ", escape_radius=" + ("None" if self.escape_radius is None
+                                       else f"{self.escape_radius:g}")
+        return f"k={self.k}{widen}, horizon={self.horizon}{escape}{scale}"
 
     def __repr__(self):
         return f"GoalReacher({self.distance!r}, {self.extra_repr()})"
@@ -204,6 +253,8 @@ class GoalReacher:
     # -- acting -----------------------------------------------------------------------------
     def choose(self, obs, goal):
         """The sample whose action :meth:`act` copies, for each row: ``(n,)`` sample indices.
+        With escapes (``escape_radius``), each call is a step of the rows' episodes: it moves
+        their escapes on; a batch of another size starts afresh (:meth:`reset`).
 
         Shape:
             obs ``(n, d)``, goal ``(n, d)`` or ``(d,)`` -> ``(n,)``.
@@ -217,27 +268,140 @@ class GoalReacher:
                              f"{len(G)} goals")
         z = X / self.scale_
         out = np.empty(len(X), np.int64)
+        if max(self._paths.keys() | self._waits.keys() | self._marks.keys(),
+               default=-1) >= len(X):
+            self.reset()  # another batch: its rows are others
+        free = np.ones(len(X), bool)  # rows not on an escape's path
+        for i in list(self._paths):
+            j = self._follow(i, z[i], G[i])
+            if j >= 0:
+                out[i], free[i] = j, False
         goals, which = np.unique(G, axis=0, return_inverse=True)
         for gi, g in enumerate(goals):
-            self._choose(z, np.flatnonzero(which.reshape(-1) == gi), g, out)
+            rows = np.flatnonzero((which.reshape(-1) == gi) & free)
+            stuck, here = self._choose(z, rows, g, out)
+            if self.escape_radius is not None and len(rows):
+                self._escapes(rows, stuck, here, z, g, out)
         return out
 
     def _choose(self, z, rows, g, out):
-        """Fill ``out[rows]`` for the rows of ``z`` (scaled states) heading to goal ``g``."""
+        """Fill ``out[rows]`` for the rows of ``z`` (scaled states) heading to goal ``g``;
+        returns the rows where no candidate promises progress, even widened, and each row's
+        distance to ``g`` (by its ``k`` nearest candidates)."""
         d, score = self._distances(g)
-        k = self.k
+        k, here0 = self.k, None
         while len(rows):
             k = min(k, self.tree_.n)
             _, cand = self.tree_.query(z[rows], k=k)
             cand = np.asarray(cand).reshape(len(rows), k)
             here = d[self._obs_row[cand]].min(axis=1)  # how far the goal is, by the nearest
+            here0 = here if here0 is None else here0
             s = score[cand]
             out[rows] = cand[np.arange(len(rows)), np.argmin(s, axis=1)]  # ties: the nearest
             top = s.min(axis=1)
             stuck = ~(top < here)  # no candidate gets nearer: a cluster that stands still
             if k >= min(self.k_max, self.tree_.n):
-                return
+                return rows[stuck], here0
             rows, k = rows[stuck], 2 * k  # widen where no candidate promises the progress
+        return rows, here0
+
+    def reset(self):
+        """Forget the escapes under way (a new episode); returns ``self``."""
+        self._paths.clear()
+        self._waits.clear()
+        self._marks.clear()
+        return self
+
+    def _escapes(self, rows, stuck, here, z, g, out):
+        """Start escapes for the trapped ``rows`` (``stuck``, or whose distance to ``g`` grew
+        over their last ``horizon`` steps), except those waiting after a failed search."""
+        key = g.tobytes()
+        far = dict(zip(rows.tolist(), here.tolist()))
+        trapped = set(stuck.tolist())
+        for i, h in far.items():
+            m = self._marks.get(i)
+            if m is None or m[0] != key:
+                self._marks[i] = [key, 0, h]
+                continue
+            m[1] += 1
+            if m[1] >= self.horizon:  # copied actions that a corner stops
+                if h > m[2]:
+                    trapped.add(i)
+                self._marks[i] = [key, 0, h]
+            wait = self._waits.get(i)  # a failed search waits the row's steps
+            if wait is not None:
+                wait[1] -= 1
+                if wait[0] != key or wait[1] < 0:
+                    del self._waits[i]
+        for i in sorted(trapped):
+            if i not in self._waits:
+                self._escape(i, z[i], g, far[i], out)
+
+    # an escape's path: its episode's rows from `row` to `end`; each step steers toward the
+    # state _LEAD rows past the agent's place on it (the nearest of the next _WINDOW rows)
+    _LEAD, _WINDOW = 5, 20
+
+    def _escape(self, i, zi, g, here, out):
+        """Start an escape for row ``i`` (scaled state ``zi``, ``here`` from goal ``g``) if a
+        sample within the radius leads at least as near."""
+        d, _ = self._distances(g)
+        key = g.tobytes()
+        ball = np.sort(np.asarray(self.tree_.query_ball_point(
+            zi, self.escape_radius * self.step_), np.int64))
+        if len(ball):
+            # an episode's first row within the radius: a cluster that stands still holds a
+            # few episodes of many rows each, and the episodes that leave it would be drawn
+            # rarely (rows and episodes ascend together: the sorted rows need no second sort)
+            run = self._run[ball]
+            ball = ball[np.r_[True, run[1:] != run[:-1]]]
+        if len(ball) > self.escape_samples:
+            ball = ball[np.linspace(0, len(ball) - 1, self.escape_samples).astype(np.int64)]
+        best = None
+        for h in self._escape_h:
+            ahead = np.minimum(ball + h - 1, self._run_end[ball])
+            s = d[self._next_row[ahead]]
+            s[ahead - ball < self.horizon] = np.inf  # a path shorter than the look-ahead
+            if not len(s):
+                break
+            j = int(np.argmin(s))
+            if s[j] <= here and (best is None or s[j] < best[0]):
+                best = (s[j], ball[j], ahead[j], h)
+        if best is None:  # the search is the step's dearest part: not again at once
+            self._waits[i] = [key, self.horizon]
+            return
+        self._paths[i] = dict(goal=key, row=int(best[1]), end=int(best[2]), left=2 * best[3])
+        self._marks.pop(i, None)  # progress is measured afresh after the path
+        j = self._follow(i, zi, g)
+        if j >= 0:
+            out[i] = j
+
+    def _follow(self, i, zi, goal):
+        """The sample whose action keeps row ``i`` on its escape's path, or -1 where the path
+        ended (reached, out of time, no longer followed, or another goal)."""
+        p = self._paths[i]
+        p["left"] -= 1
+        if p["goal"] != goal.tobytes() or p["left"] < 0:
+            del self._paths[i]
+            return -1
+        lo = p["row"]
+        rows = np.arange(lo, min(p["end"], lo + self._WINDOW) + 1)
+        m = rows[np.argmin(((self._z[rows] - zi) ** 2).sum(1))]
+        # the path ends, or the agent has not moved along it for _WINDOW steps (a wall
+        # between it and the path that the candidates' moves do not get round)
+        p["still"] = 0 if m > lo else p.get("still", 0) + 1
+        if m + self._LEAD > p["end"] or p["still"] > self._WINDOW:
+            if p["still"] > self._WINDOW:  # not followed: no new search at once
+                self._waits[i] = [p["goal"], self.horizon]
+            del self._paths[i]
+            return -1
+        p["row"] = int(m)
+        target = self._z_next[m + self._LEAD]
+        _, cand = self.tree_.query(zi, k=min(self.k, self.tree_.n))
+        cand = np.atleast_1d(cand)
+        # where each candidate's move would take the agent (its move from here, not from
+        # where the candidate was: a far candidate's own successor says little)
+        lands = zi + self._z_next[cand] - self._z[cand]
+        return int(cand[np.argmin(((lands - target) ** 2).sum(1))])
 
     def act(self, obs, goal):
         """The copied action toward ``goal``.
@@ -269,7 +433,10 @@ class GoalReacher:
                     transitions=self.transitions._payload(), scale=tensors(self.scale_),
                     params_version=_PARAMS_VERSION,
                     params=dict(k=self.k, horizon=self.horizon, k_max=self.k_max,
-                                cache=self.cache))
+                                escape_radius=self.escape_radius,
+                                escape_horizons=(None if self.escape_horizons is None
+                                                 else list(self._escape_h)),
+                                escape_samples=self.escape_samples, cache=self.cache))
 
     @classmethod
     def _from_payload(cls, data, device=None):
@@ -282,8 +449,11 @@ class GoalReacher:
                              f"tsdl_torch reads versions 1 to {_PARAMS_VERSION}; upgrade it")
         if version == 1 and scale is None:  # version 1 searched raw states by default
             scale = np.ones(tr.state_dim)
-        dropped = sorted(n for n in params if n in _REMOVED)
-        unknown = sorted(set(params) - set(_SAVED) - set(_REMOVED))
+        removed = _REMOVED
+        if version == 1:  # its escape radius was in raw units, not steps
+            removed += ("escape_radius", "escape_horizons", "escape_samples")
+        dropped = sorted(n for n in params if n in removed)
+        unknown = sorted(set(params) - set(_SAVED) - set(removed))
         if unknown:
             raise ValueError(f"GoalReacher file of parameter version {version} holds "
                              f"parameters {unknown} that no version had")
@@ -292,11 +462,14 @@ class GoalReacher:
                           f"{', '.join(dropped)}, which version {_PARAMS_VERSION} no longer "
                           f"has (the policy acts by its remaining settings); save it again "
                           f"to keep the new form", UserWarning, stacklevel=2)
-        params = {n: v for n, v in params.items() if n in _SAVED}
+        params = {n: v for n, v in params.items() if n in _SAVED and n not in removed}
+        if version < 4:  # the escapes as saved: off, unless version 2 had them on
+            params.setdefault("escape_radius", None)
         return cls(object_from_payload(data["distance"], device), tr, scale=scale, **params)
 
 
-_SAVED = ("k", "horizon", "k_max", "cache")
+_SAVED = ("k", "horizon", "k_max", "escape_radius", "escape_horizons", "escape_samples",
+          "cache")
 
 
 def _search_scale(tr, scale):
@@ -317,6 +490,12 @@ def _search_scale(tr, scale):
         raise ValueError(f"scale must be 'transitions', 'std', None or {d} positive numbers; "
                          f"got {scale!r}")
     return arr
+
+
+def _median_step(z, z_next):
+    """The median length of a moving transition from ``z`` to ``z_next`` (1 if none moves)."""
+    moves = np.sqrt(((z_next - z) ** 2).sum(1))
+    return float(np.median(moves[moves > 0])) if (moves > 0).any() else 1.0
 
 
 def _run_ends(tr):

@@ -62,7 +62,8 @@ def policies(cfg, tr, run_dir):
 def settings_of(policy):
     """A GoalReacher's settings as one short string (a goals.csv column)."""
     p = policy
-    parts = [f"k{p.k}", f"kmax{p.k_max}", f"h{p.horizon}"]
+    parts = [f"k{p.k}", f"kmax{p.k_max}", f"h{p.horizon}",
+             "esc-" if p.escape_radius is None else f"esc{p.escape_radius:g}"]
     if not (isinstance(p.scale, str) and p.scale == "transitions"):
         parts.append(f"scale{p.scale if p.scale is None or isinstance(p.scale, str) else '*'}")
     return " ".join(parts)
