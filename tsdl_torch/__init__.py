@@ -25,12 +25,13 @@ from .dknn import DkNN
 from .evaluation import evaluate
 from .goals import GoalReacher, evaluate_goals
 from .graph import TSDLGraph, sparsify
+from .policy import GoalPolicy
 from .quasimetric import QuasimetricDistance
 from .waypoints import WaypointDistance
 
 __all__ = ["Transitions", "collect", "TSDLGraph", "sparsify", "Distance", "NeighborIndex",
            "GraphDistance", "L2Distance", "QuasimetricDistance", "WaypointDistance", "load", "DkNN", "evaluate",
-           "GoalReacher", "evaluate_goals",
+           "GoalReacher", "GoalPolicy", "evaluate_goals",
            "set_threads", "envs", "__version__"]
 
 # old name -> (module, name): kept for one release, with a DeprecationWarning
