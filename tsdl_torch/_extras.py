@@ -7,7 +7,8 @@ import importlib.util
 #: module -> the extra of ``pip install 'tsdl_torch[<extra>]'`` that brings it.
 EXTRAS = {"stable_baselines3": "experiments", "sb3_contrib": "experiments",
           "matplotlib": "experiments", "Box2D": "box2d", "pygame": "box2d", "ray": "ray",
-          "ogbench": "datasets", "mujoco": "datasets", "minari": "datasets", "h5py": "datasets"}
+          "ogbench": "datasets", "mujoco": "datasets", "minari": "datasets", "h5py": "datasets",
+          "faiss": "ann"}
 
 
 def missing(module):
