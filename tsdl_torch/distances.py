@@ -16,13 +16,13 @@ import numbers
 
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 from ._checks import check_scalar, check_states
 from ._search import bounded_knn, merge_landmarks, multi_source_rows
 from .checkpoint import arrays, load_object, register, save_object, tensors
 from .graph import TSDLGraph, _row_keys
+from .neighbors import NeighborSearch
 
 
 class Distance:
@@ -199,17 +199,15 @@ class _L2Sources(SourceSet):
 class _L2Index(NeighborIndex):
     def __init__(self, dist, z):
         self.distance, self.n_targets = dist, len(z)
-        self.tree = cKDTree(z)
+        self.search = NeighborSearch(z, exact=True)
 
     def query(self, X, k):
         _check_k(k)
         z = self.distance._z(X, "X")
-        if z.shape[1] != self.tree.m:
-            raise ValueError(f"X must have {self.tree.m} features like the targets; got {z.shape[1]}")
-        d, i = self.tree.query(z, k=k)
-        d, i = d.reshape(len(z), k), i.reshape(len(z), k)
-        i = np.where(i >= self.n_targets, -1, i)  # scipy pads with index n_targets
-        return d, i.astype(np.int64)
+        if z.shape[1] != self.search.dim:
+            raise ValueError(f"X must have {self.search.dim} features like the targets; got "
+                             f"{z.shape[1]}")
+        return self.search.query(z, k)
 
 
 @register("GraphDistance")
@@ -245,7 +243,7 @@ class GraphDistance(_Saveable, Distance):
         self.k_landmark = check_scalar(k_landmark, "k_landmark", numbers.Integral, low=1)
         self.progress = progress
         self.dim = graph.states_.shape[1]
-        self.tree_ = cKDTree(graph.states_ / graph.scale_)
+        self._search = None
         a = graph.adjacency_
         self._csr = (a.indptr.astype(np.int64), a.indices.astype(np.int64),
                      a.data.astype(np.float64))
@@ -261,6 +259,15 @@ class GraphDistance(_Saveable, Distance):
     def _from_payload(cls, data, device=None):
         return cls(TSDLGraph._from_payload(data["graph"]), k_landmark=data["k_landmark"])
 
+    @property
+    def search_(self):
+        """The landmarks' exact neighbour search over the graph's scaled nodes
+        (:class:`~tsdl_torch.neighbors.NeighborSearch`: a KD-tree in low dimension, faiss's
+        exact index beyond), built at the first novel state."""
+        if self._search is None:
+            self._search = NeighborSearch(self.graph.states_ / self.graph.scale_, exact=True)
+        return self._search
+
     def landmarks(self, X, exclude=None):
         """Landmark nodes of each row of X and their offsets ``d2 / d_max``.
 
@@ -273,8 +280,7 @@ class GraphDistance(_Saveable, Distance):
         if L < 1:
             return np.empty((len(X), 0), np.int64), np.empty((len(X), 0))
         extra = 1 if exclude is not None else 0
-        d, i = self.tree_.query(X / self.graph.scale_, k=L + extra)
-        d, i = d.reshape(len(X), L + extra), i.reshape(len(X), L + extra)
+        d, i = self.search_.query(X / self.graph.scale_, k=L + extra)
         if exclude is not None:
             drop = i == np.asarray(exclude)[:, None]
             # keep the first L entries that are not the row's own node

@@ -11,6 +11,7 @@ from scipy.spatial import cKDTree
 from ._checks import check_choice, check_scalar, check_states
 from .checkpoint import arrays, load_object, register, save_object, tensors
 from .data import Transitions
+from .neighbors import BACKENDS, NeighborSearch
 
 WEIGHTINGS = ("proportional", "binary", "l2")
 
@@ -37,6 +38,11 @@ class TSDLGraph:
     observed_states_, observed_nodes_ : arrays
         Every observed state and the node that stands for it (itself, or its representative after
         sparsification): the lookup that decides whether a query state is observed.
+    neighbors_ : dict or None
+        How :meth:`build` searched the neighbourhoods: ``backend`` and ``exact`` (of
+        :class:`~tsdl_torch.neighbors.NeighborSearch`), ``ball_cap`` (None where the balls are
+        whole), and ``capped`` / ``capped_share``, the states whose epsilon-ball the cap may
+        have cut short. Not saved: None on a loaded or sparsified graph.
     """
 
     def __init__(self, states, adjacency, scale, sample_nodes, next_nodes, observed_states,
@@ -49,6 +55,7 @@ class TSDLGraph:
         self.observed_states_ = observed_states
         self.observed_nodes_ = observed_nodes
         self.params = dict(params)
+        self.neighbors_ = None
         self._lookup = None
 
     @property
@@ -65,7 +72,7 @@ class TSDLGraph:
 
     @classmethod
     def build(cls, transitions, epsilon, weighting="proportional", directed=True,
-              standardize=False, n_neighbors=None):
+              standardize=False, n_neighbors=None, neighbors="auto"):
         """Algorithm 1 of the thesis, vectorised.
 
         Parameters
@@ -91,6 +98,15 @@ class TSDLGraph:
             keeps them connected without widening epsilon, and so the edge count, where
             samples are dense. Its edges are epsilon-edges in every other respect (weights,
             who gets them).
+        neighbors : str or dict
+            The neighbour search of the epsilon-balls and the k-nearest rule
+            (:class:`~tsdl_torch.neighbors.NeighborSearch`): ``"auto"`` picks it from the
+            dimension and the size (a KD-tree up to 8 dimensions, as before; faiss's exact
+            index up to 20,000 states; its HNSW index beyond, approximate); a backend's name
+            forces one; a dict gives ``NeighborSearch``'s keywords (``backend``, ``ball_cap``,
+            ``ef_search``, ``threads`` ...). On HNSW a state's epsilon-ball is what its
+            ``max(ball_cap, n_neighbors)`` nearest others hold within epsilon; ``neighbors_``
+            of the built graph says how often that cap bound.
 
         Notes
         -----
@@ -98,8 +114,8 @@ class TSDLGraph:
         over transitions); an epsilon-edge never replaces a transition edge. Under proportional
         weighting a transition that does not move the state (``s == s'``) gives no epsilon-edges,
         since its weights would divide by zero (``d_t = 0``); binary weighting needs no ``d_t``
-        and gives them. Neighbourhoods come from a KD-tree, and the nodes are numbered in its
-        leaf order (not sorted): use :meth:`node_of` to find a state's node.
+        and gives them. The nodes are numbered in a KD-tree's leaf order (not sorted), whatever
+        the search: use :meth:`node_of` to find a state's node.
         """
         if not isinstance(transitions, Transitions):
             raise ValueError(f"transitions must be a Transitions batch; got {type(transitions).__name__}")
@@ -111,6 +127,7 @@ class TSDLGraph:
             raise ValueError(f"standardize must be a bool; got {standardize!r}")
         if n_neighbors is not None:
             check_scalar(n_neighbors, "n_neighbors", numbers.Integral, low=1)
+        search_kw = _search_keywords(neighbors)
 
         n = len(transitions)
         both = np.concatenate([transitions.observations, transitions.next_observations])
@@ -124,14 +141,14 @@ class TSDLGraph:
         # Transition edges, weight 1 (self-loops carry no information for shortest paths).
         moving = src != dst
         t_u, t_v = src[moving], dst[moving]
-        tree = cKDTree(z)
-        pairs = tree.query_pairs(epsilon, output_type="ndarray")
-        if n_neighbors is not None and n_nodes > 1:
-            k = min(n_neighbors, n_nodes - 1)
-            _, nn = tree.query(z, k=k + 1)
-            u = np.repeat(np.arange(n_nodes), k + 1)
-            v = nn.reshape(-1)
-            off = u != v  # a state's own entry (ties aside, the first)
+        search = NeighborSearch(z, **search_kw)
+        k = min(n_neighbors, n_nodes - 1) if n_neighbors is not None else 0
+        join = search.self_join(epsilon, k)
+        pairs = join.pairs
+        if k > 0:
+            u = np.repeat(np.arange(n_nodes), k)
+            v = join.knn.reshape(-1)
+            off = v >= 0  # HNSW may find fewer than k
             knn = np.stack([np.minimum(u[off], v[off]), np.maximum(u[off], v[off])], 1)
             pairs = np.unique(np.concatenate([pairs, knn]), axis=0)
         e_u = np.concatenate([pairs[:, 0], pairs[:, 1]])
@@ -165,7 +182,7 @@ class TSDLGraph:
         # so a search's reads of its per-node arrays stay local (one search of a 1M-node maze:
         # 1.6x faster than in np.unique's lexicographic order alone, 1.8x beside other jobs;
         # bench/graph_order.py).
-        order = tree.indices
+        order = (search.tree if search.tree is not None else cKDTree(z)).indices
         rank = np.empty(n_nodes, np.int64)
         rank[order] = np.arange(n_nodes)
         states, src, dst, u, v = states[order], rank[src], rank[dst], rank[u], rank[v]
@@ -174,7 +191,12 @@ class TSDLGraph:
                       standardize=bool(standardize))
         if n_neighbors is not None:
             params["n_neighbors"] = int(n_neighbors)
-        return cls(states, adjacency, scale, src, dst, states, np.arange(n_nodes), params)
+        graph = cls(states, adjacency, scale, src, dst, states, np.arange(n_nodes), params)
+        capped = int(join.capped.sum())
+        graph.neighbors_ = dict(backend=search.backend_, exact=search.exact_,
+                                ball_cap=None if search.exact_ else search.ball_cap,
+                                capped=capped, capped_share=capped / max(1, n_nodes))
+        return graph
 
     def save(self, path):
         """Write the graph to one checkpoint file (``tsdl_torch.load`` reads it back)."""
@@ -227,6 +249,19 @@ class RowLookup:
         q = _row_keys(X)
         pos = np.minimum(np.searchsorted(self._keys, q), len(self._keys) - 1)
         return np.where(self._keys[pos] == q, self._ids[pos], -1)
+
+
+def _search_keywords(neighbors):
+    """``TSDLGraph.build``'s ``neighbors`` as NeighborSearch's keywords."""
+    if isinstance(neighbors, str):
+        check_choice(neighbors, "neighbors", BACKENDS)
+        return dict(backend=neighbors)
+    if isinstance(neighbors, dict):
+        kw = dict(neighbors)
+        check_choice(kw.setdefault("backend", "auto"), "neighbors['backend']", BACKENDS)
+        return kw
+    raise ValueError(f"neighbors must be one of {sorted(BACKENDS)} or a dict of NeighborSearch's "
+                     f"keywords; got {neighbors!r}")
 
 
 def _norms(v):
@@ -296,8 +331,8 @@ def sparsify(graph, eta, seed=0):
     check_scalar(seed, "seed", numbers.Integral, low=0)
     z = graph.states_ / graph.scale_
     reps = _farthest_points(z, eta, np.random.default_rng(seed))
-    _, nearest = cKDTree(z[reps]).query(z, k=1)
-    state_map = nearest.astype(np.int64)
+    _, nearest = NeighborSearch(z[reps], exact=True).query(z, k=1)
+    state_map = nearest[:, 0].astype(np.int64)
     coo = graph.adjacency_.tocoo()
     u, v = state_map[coo.row], state_map[coo.col]
     off = u != v
