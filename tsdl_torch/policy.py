@@ -51,9 +51,9 @@ class GoalPolicy(nn.Module):
       from a pool of ``pool_size`` dataset states whose distances from every distinct dataset
       state are precomputed (``distance.sources(states).to(pool)``: one reverse search a goal,
       about 0.3 s at 1M states, and 4 bytes a state a goal: 0.5 GB for 128 goals at 1M); a
-      step then reads the table. ``refresh_count`` pool goals are replaced every
-      ``refresh_every`` steps while the searches have taken less than ``refresh_share`` of the
-      fit's time. A future goal is then the pool goal, and the sample a state before it in its
+      step then reads the table. The pool starts with ``4 * refresh_count`` goals; every
+      ``refresh_every`` steps, while the searches have taken less than ``refresh_share`` of
+      the fit's time, ``refresh_count`` goals are added (until ``pool_size``), then replaced. A future goal is then the pool goal, and the sample a state before it in its
       episode (the geometric offset backward): the same pairs as OGBench's, drawn from the
       goal's end.
 
@@ -463,7 +463,8 @@ class _Samples:
             P = min(s["pool_size"], self.n)
             self.pool = self.rng.choice(self.n, P, replace=False)
             self.table = torch.empty((len(self.states_np), P), dtype=torch.float32, device=dev)
-            self._fill(np.arange(P))
+            self.filled = min(P, 4 * s["refresh_count"])  # the rest fill at the refreshes
+            self._fill(np.arange(self.filled))
             self.search_seconds += time.perf_counter() - t0
 
     def _fill(self, slots):
@@ -479,9 +480,13 @@ class _Samples:
                 or self.search_seconds > s["refresh_share"] * elapsed):
             return
         t0 = time.perf_counter()
-        slots = self.rng.choice(len(self.pool), min(s["refresh_count"], len(self.pool)),
-                                replace=False)
-        self.pool[slots] = self.rng.integers(0, self.n, len(slots))
+        P, count = len(self.pool), min(s["refresh_count"], len(self.pool))
+        if self.filled < P:  # the pool grows first, then its goals are replaced
+            slots = np.arange(self.filled, min(P, self.filled + count))
+            self.filled += len(slots)
+        else:
+            slots = self.rng.choice(P, count, replace=False)
+            self.pool[slots] = self.rng.integers(0, self.n, count)
         self._fill(slots)
         self.last_refresh = step
         self.search_seconds += time.perf_counter() - t0
@@ -492,7 +497,7 @@ class _Samples:
         kind = rng.choice(3, B, p=[s["p_future"], s["p_random"], s["p_self"]])
         offset = rng.geometric(1 - s["discount"], B)
         if self.targets == "pool":  # the goal first, then the sample before it
-            slot = rng.integers(0, len(self.pool), B)
+            slot = rng.integers(0, self.filled, B)
             g_row = self.pool[slot]
             rows = np.where(kind == 0, np.maximum(g_row - offset, self.run_start[g_row]),
                             np.where(kind == 1, rng.integers(0, self.n, B), g_row))
