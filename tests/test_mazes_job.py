@@ -14,7 +14,7 @@ TINY = dict(env="pointmaze-medium-v0", dataset_type="navigate", n_episodes=6, ep
             subsample_time_limit=30, subsample=0.5, pair_sources=4, pair_targets=40,
             latent_dim=16, hidden=16, local_pairs=64, candidate_pairs=64, global_sources=4,
             global_dests=32, source_pool=8, eval_sources=5, eval_dests=16, threads=1,
-            progress=False, validation_tasks=4)
+            progress=False, validation_tasks=4, policy_steps=20)
 
 
 def tiny(tmp_path, **more):
@@ -80,36 +80,41 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert m3["stages"]["graph"] == m["stages"]["graph"]  # reused: the earlier record stays
     assert m3["stages"]["neural"] == m["stages"]["neural"] and m3["neural"] == m["neural"]
 
-    # the goal job reuses them: nothing refitted; per distance a validation and an
-    # evaluation row of the library's default policy
+    # the goal job reuses them: nothing refitted; per policy and distance a validation and
+    # an evaluation row of the library's default policy (the network fitted once, saved)
     from train import goals
     args = tiny(tmp_path, episodes_per_task=1)
     assert goals.main(args + ["record=1"]) == 0
     assert ((run / "model.pt").stat().st_mtime_ns, (run / "graph.pt").stat().st_mtime_ns) == before
     rows = rows_of(tmp_path / "results" / "goals.csv")
-    assert [(r["distance"], r["tasks"], r["n_tasks"]) for r in rows] == [
-        ("exact", "validation", "4"), ("exact", "evaluation", "5"),
-        ("neural", "validation", "4"), ("neural", "evaluation", "5")]
+    assert [(r["policy"], r["distance"], r["tasks"], r["n_tasks"]) for r in rows] == [
+        (p, d, t, n) for p in ("reacher", "network") for d in ("exact", "neural")
+        for t, n in (("validation", "4"), ("evaluation", "5"))]
     assert all(0 <= float(r["success"]) <= 1 for r in rows)
-    assert {r["policy"] for r in rows} == {"reacher"}
     # the library's defaults, one policy for both distances
     assert rows[0]["settings"] == rows[2]["settings"] == "k16 kmax1024 h20 esc5"
+    assert rows[4]["settings"] == rows[6]["settings"] == (
+        "256x2 T0.3 h1 fut0.7 rnd0.3 steps20")
+    assert float(rows[4]["goal_seconds"]) == 0  # a network needs no goal's search
     assert "cells:" in rows[0]["detail"] and len(rows[1]["detail"].split()) == 5
     assert all((tmp_path / "results" / f"{stem}_{d}_goals.png").exists()
-               for d in ("exact", "neural"))
+               for d in ("exact", "neural", "exact_network", "neural_network"))
     out = json.loads((run / "goals" / "goals.json").read_text())
-    assert out.keys() == {"exact", "neural"} and out["exact"].keys() == {"validation",
-                                                                          "evaluation"}
-    assert goals.main(args + ["record=0"]) == 0  # rows replaced
-    assert len(rows_of(tmp_path / "results" / "goals.csv")) == 4
+    assert out.keys() == {"exact", "neural", "exact_network", "neural_network"}
+    assert out["exact"].keys() == {"validation", "evaluation"}
+    fitted = [run / "goals" / f"policy_{d}.pt" for d in ("exact", "neural")]
+    assert isinstance(T.load(fitted[0]), T.GoalPolicy)
+    made = [p.stat().st_mtime_ns for p in fitted]
+    assert goals.main(args + ["record=0"]) == 0  # rows replaced, the networks reused
+    assert len(rows_of(tmp_path / "results" / "goals.csv")) == 8
+    assert [p.stat().st_mtime_ns for p in fitted] == made
     # another seed is the config's own run: rows of their own in results/
-    assert goals.main(args + ["record=0", "goal_seed=1",
-                              "distances=[exact]"]) == 0
-    assert len(rows_of(tmp_path / "results" / "goals.csv")) == 6
+    assert goals.main(args + ["record=0", "goal_seed=1", "distances=[exact]"]) == 0
+    assert len(rows_of(tmp_path / "results" / "goals.csv")) == 12
     # a variant (another size) writes only into its own run folder, and says where
     assert goals.main(args + ["episodes_per_task=2", "record=0", "waypoints=40",
-                              "distances=[neural]"]) == 0
-    assert len(rows_of(tmp_path / "results" / "goals.csv")) == 6  # untouched
+                              "distances=[neural]", "policies=[reacher]"]) == 0
+    assert len(rows_of(tmp_path / "results" / "goals.csv")) == 12  # untouched
     trial = run / "goals__episodes_per_task=2,waypoints=40"
     rows = rows_of(trial / "results" / "goals.csv")
     assert [(r["distance"], r["tasks"]) for r in rows] == [
@@ -123,8 +128,9 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     assert f"| {stem} | novel |" in distances and "## Cost" in distances
     assert f"| {stem}-seed2 | novel |" in distances
     report = (tmp_path / "results" / "goals.md").read_text()
-    line = next(x for x in report.splitlines() if x.startswith(f"| {name} | exact |"))
+    line = next(x for x in report.splitlines() if x.startswith(f"| {name} | exact | reacher"))
     assert line.count("(2) |") == 2 and "| 82 |" in line  # two goal seeds of each split
+    assert f"| {name} | neural | network (256x2" in report
 
 
 def test_a_variant_of_the_config_never_replaces_its_figures(tmp_path, monkeypatch):
@@ -146,6 +152,29 @@ def test_a_variant_of_the_config_never_replaces_its_figures(tmp_path, monkeypatc
     # threads and seeds are no variant: the seed's own folder
     assert job.main(args + ["threads=2", "seed=1"]) == 0
     assert (tmp_path / "runs" / f"{name}-6x120__mazes__1" / "graph.pt").exists()
+
+
+def test_the_goal_job_fits_its_network_policy_once(tmp_path, monkeypatch):
+    from train import goals
+    monkeypatch.setenv("TSDL_DATA_DIR", str(tmp_path / "data"))
+    args = tiny(tmp_path, episodes_per_task=1, validation_tasks=2, record=0,
+                distances=["exact"], policies=["network"])
+    assert job.main(args + ["stages=[data,graph]"]) == 0
+    assert goals.main(args) == 0
+    rows = rows_of(tmp_path / "results" / "goals.csv")
+    assert [(r["policy"], r["distance"], r["tasks"]) for r in rows] == [
+        ("network", "exact", "validation"), ("network", "exact", "evaluation")]
+    path = tmp_path / "runs" / "pointmaze-medium-navigate-v0-6x120__mazes__0" / "goals" / \
+        "policy_exact.pt"
+    pol = T.load(path)
+    assert pol.steps_ == 20 and pol.targets_ == "pool"
+    made = path.stat().st_mtime_ns
+    assert goals.main(args) == 0 and path.stat().st_mtime_ns == made  # reused
+    pol.settings["temperature"] = 1.0  # a file of other settings is refused, not reused
+    pol.save(path)
+    with pytest.raises(ValueError, match=r"fitted with temperature=1\.0, but the config asks "
+                                         r"for temperature=0\.3: delete it"):
+        goals.main(args)
 
 
 def test_goal_job_needs_the_maze_job_first(tmp_path, monkeypatch):

@@ -1,7 +1,8 @@
 """The goal-reaching job: ``python -m train.goals --config configs/pointmaze_medium_navigate.yaml``.
 
 Acts with the library's default goal policies on the exact graph and on the neural
-quasimetric that ``python -m train.datasets`` saved for the same config (nothing is refitted):
+quasimetric that ``python -m train.datasets`` saved for the same config (neither is refitted;
+the GoalPolicy network is fitted once per distance and saved in the run's ``goals/``):
 first on validation tasks (the family's ``validation_tasks``, none an evaluation task), then
 on OGBench's five evaluation tasks, 50 episodes a task; writes TensorBoard events,
 ``results/<family>/goals.csv`` and a picture of a few trajectories. ``--report`` writes

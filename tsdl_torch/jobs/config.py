@@ -15,6 +15,7 @@ from ..distances import GraphDistance
 from ..dknn import AGGREGATIONS, DkNN
 from ..envs import DOMAINS, THESIS_EPSILON
 from ..graph import WEIGHTINGS, TSDLGraph
+from ..policy import GoalPolicy
 from ..quasimetric import HEADS, QuasimetricDistance, TrainConfig
 from ..waypoints import WaypointDistance
 
@@ -222,6 +223,13 @@ class GoalJobConfig(DatasetJobConfig):
     waypoint_k: int = _f(default_of(WaypointDistance, "k"), "L2-nearest waypoints a state "
                          "hops to", low=1)
     record: int = _f(2, "trajectories per task drawn over the maze", low=0)
+    policies: list = _f(("reacher", "network"), "goal policies: reacher (GoalReacher, "
+                        "nonparametric), network (GoalPolicy, fitted once per distance and "
+                        "saved as goals/policy_<distance>.pt in the run folder)",
+                        choices=("reacher", "network"))
+    policy_steps: int = _f(default_of(GoalPolicy, "steps"), "GoalPolicy's step cap", low=1)
+    policy_time_limit: float = _f(default_of(GoalPolicy, "time_limit"), "seconds of a "
+                                  "GoalPolicy fit", low=0, low_open=True)
 
 
 

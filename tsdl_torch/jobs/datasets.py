@@ -128,9 +128,9 @@ def dataset_files(cfg):
 
 #: Keys that change no figure of a run: a run that changes only these, or the seeds (whose rows
 #: and files are their own), writes into ``results_root`` as the config's own run does.
-NEUTRAL_KEYS = frozenset({"threads", "device", "progress", "stages", "distances", "record",
-                          "run_root", "run_name", "data_dir", "results_root", "chunk_episodes",
-                          "checkpoint_every", "seed", "goal_seed", "workers"})
+NEUTRAL_KEYS = frozenset({"threads", "device", "progress", "stages", "distances", "policies",
+                          "record", "run_root", "run_name", "data_dir", "results_root",
+                          "chunk_episodes", "checkpoint_every", "seed", "goal_seed", "workers"})
 #: Keys that the dataset's file name carries (dataset_files): not repeated in a run's tag.
 DATASET_KEYS = frozenset({"n_episodes", "episode_steps", "noise"})
 

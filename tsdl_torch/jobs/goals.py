@@ -2,7 +2,10 @@
 distance that the dataset job saved, on validation tasks and on OGBench's evaluation tasks.
 
 It reads the dataset job's run folder for the same config (``graph.pt``, ``model.pt``, the
-dataset), refitting nothing, and writes ``goals/`` in it (TensorBoard, ``goals.json``), rows in
+dataset), refitting none of them. The policies are ``GoalReacher`` ("reacher", nothing to
+fit) and ``GoalPolicy`` ("network": fitted once per distance from those files, saved as
+``goals/policy_<distance>.pt`` and reused on a rerun). It writes ``goals/`` in the run
+folder (TensorBoard, ``goals.json``, the fitted policies), rows in
 ``results/<family>/goals.csv`` and a picture of a few trajectories per distance
 (``results/<family>/<dataset>_<distance>_goals.png``: over the maze, or the objects' paths).
 """
@@ -20,6 +23,7 @@ from ..checkpoint import load
 from ..data import Transitions
 from ..distances import L2Distance
 from ..goals import GoalReacher, evaluate_goals
+from ..policy import GoalPolicy
 from ..waypoints import WaypointDistance
 from .config import GoalJobConfig
 from .datasets import (dataset_files, family, results_dir, results_root, run_folder,
@@ -59,6 +63,57 @@ def policies(cfg, tr, run_dir):
             for name, dist in distances_of(cfg, tr, run_dir).items()}
 
 
+def network_policies(cfg, tr, dists, folder):
+    """distance name -> the GoalPolicy fitted on it: ``folder/policy_<name>.pt`` (the goal
+    run's folder) when there, refused when fitted with other settings than the config's;
+    else fitted now (TensorBoard events in ``folder/policy_<name>``) and saved there."""
+    made = {}
+    want = GoalPolicy(**network_settings(cfg), device=cfg.device).settings
+    for name, dist in dists.items():
+        path = Path(folder) / f"policy_{name}{_file_tag(dist)}.pt"
+        if path.exists():
+            pol = load(path, device=cfg.device)
+            changed = sorted(k for k, v in want.items()
+                             if k != "device" and pol.settings.get(k) != v)
+            if changed:
+                raise ValueError(
+                    f"{path} was fitted with "
+                    f"{', '.join(f'{k}={pol.settings.get(k)!r}' for k in changed)}, but the "
+                    f"config asks for {', '.join(f'{k}={want[k]!r}' for k in changed)}: "
+                    f"delete it to fit the policy again")
+        else:
+            t0 = time.perf_counter()
+            pol = GoalPolicy(**want).fit(dist, tr, log_dir=Path(folder) / f"policy_{name}",
+                                         progress=cfg.progress)
+            pol.save(path)
+            print(f"GoalPolicy on {name}: {pol.steps_} steps in {time.perf_counter() - t0:.0f} "
+                  f"s ({pol.search_seconds_:.0f} s of pool searches); saved to {path}",
+                  flush=True)
+        made[name] = pol
+    return made
+
+
+def network_settings(cfg):
+    """The GoalPolicy settings of a config: the library's defaults, the budget the config's."""
+    return dict(steps=cfg.policy_steps, time_limit=cfg.policy_time_limit, seed=cfg.seed)
+
+
+def _file_tag(dist):
+    return f"_waypoints{len(dist.waypoints_)}" if isinstance(dist, WaypointDistance) else ""
+
+
+def network_settings_of(policy):
+    """A GoalPolicy's settings as one short string (a goals.csv column)."""
+    s = policy.settings
+    return (f"{s['hidden']}x{s['n_layers']} T{s['temperature']:g} h{s['lookahead']} "
+            f"fut{s['p_future']:g} rnd{s['p_random']:g} steps{policy.steps_}")
+
+
+def _goal_seconds(policy):
+    """Seconds a policy has spent preparing goals (a GoalPolicy needs none)."""
+    return policy.goal_seconds_ if isinstance(policy, GoalReacher) else 0.0
+
+
 def settings_of(policy):
     """A GoalReacher's settings as one short string (a goals.csv column)."""
     p = policy
@@ -90,7 +145,8 @@ def run_goals(cfg: GoalJobConfig):
         raise ValueError(f"the goal job needs the dataset {train}: run python -m "
                          f"train.datasets with the same config first")
     tr = Transitions.from_ogbench(train)
-    made = policies(cfg, tr, maze_run)  # before any file is written: a missing file stops it
+    # before any file is written: a missing file stops it
+    dists = distances_of(cfg, tr, maze_run)
     tasks = (fam.validation_tasks(cfg.env, cfg.validation_tasks, cfg.task_seed)
              if cfg.validation_tasks else None)
     folder = goal_folder(cfg)
@@ -101,12 +157,21 @@ def run_goals(cfg: GoalJobConfig):
     if results != results_root(cfg):
         print(f"a variant of the config ({variant_of(cfg)}): its results go to {results}, not "
               f"{results_root(cfg)}", flush=True)
+    check = fam.goal_check(cfg.env)
+    made = {}  # (policy kind, distance name) -> policy
+    if "reacher" in cfg.policies:
+        made.update({("reacher", n): GoalReacher(d, tr, goal_check=check)
+                     for n, d in dists.items()})
+    if "network" in cfg.policies:
+        made.update({("network", n): p for n, p in network_policies(
+            cfg, tr, dists, run.dir).items()})
     out, records, rows = {}, {}, []
-    for dist_name, policy in made.items():
-        out[dist_name] = {}
+    for (kind, dist_name), policy in made.items():
+        label = dist_name if kind == "reacher" else f"{dist_name}_network"
+        out[label] = {}
         for split in (("validation", "evaluation") if tasks else ("evaluation",)):
             t0 = time.perf_counter()
-            before = policy.goal_seconds_
+            before = _goal_seconds(policy)
             if split == "validation":
                 res = evaluate_goals(policy, cfg.env, cfg.validation_episodes, cfg.goal_seed,
                                      tasks=tasks, progress=cfg.progress)
@@ -116,21 +181,22 @@ def run_goals(cfg: GoalJobConfig):
                 res = evaluate_goals(policy, cfg.env, cfg.episodes_per_task, cfg.goal_seed,
                                      progress=cfg.progress, record=cfg.record)
                 detail = " ".join(f"{100 * res[f'task{t}']:.0f}" for t in range(1, 6))
-                records[dist_name] = res.pop("trajectories", {})
+                records[label] = res.pop("trajectories", {})
                 for t in range(1, 6):
-                    run.scalar(f"{dist_name}/task{t}_success", res[f"task{t}"])
-                    run.scalar(f"{dist_name}/task{t}_steps_to_success", res[f"task{t}_steps"])
-            res["goal_seconds"] = policy.goal_seconds_ - before
+                    run.scalar(f"{label}/task{t}_success", res[f"task{t}"])
+                    run.scalar(f"{label}/task{t}_steps_to_success", res[f"task{t}_steps"])
+            res["goal_seconds"] = _goal_seconds(policy) - before
             res["wall_seconds"] = time.perf_counter() - t0
-            out[dist_name][split] = res
-            run.scalar(f"{dist_name}/{split}_success", res["success"])
-            run.scalar(f"{dist_name}/{split}_steps_to_success", res["steps_to_success"])
-            print(f"{name} {dist_name} {split}: success {res['success']:.3f} ({detail}); "
+            out[label][split] = res
+            run.scalar(f"{label}/{split}_success", res["success"])
+            run.scalar(f"{label}/{split}_steps_to_success", res["steps_to_success"])
+            print(f"{name} {label} {split}: success {res['success']:.3f} ({detail}); "
                   f"{res['seconds']:.0f} s, {1000 * res['seconds_per_step']:.2f} ms a step",
                   flush=True)
             rows.append(dict(
-                dataset=name, seed=cfg.seed, distance=dist_name + _chained(policy.distance),
-                policy="reacher", settings=settings_of(policy), tasks=split,
+                dataset=name, seed=cfg.seed, distance=dist_name + _chained(dists[dist_name]),
+                policy=kind, settings=(settings_of(policy) if kind == "reacher"
+                                       else network_settings_of(policy)), tasks=split,
                 n_tasks=len(tasks) if split == "validation" else 5,
                 episodes_per_task=(cfg.validation_episodes if split == "validation"
                                    else cfg.episodes_per_task),
@@ -141,11 +207,11 @@ def run_goals(cfg: GoalJobConfig):
     run.metrics.update(dataset=name, results=out)
     if cfg.record:  # one picture per distance, so a run of one leaves the other's alone
         stem = dataset_files(cfg)[3].name  # the dataset file's stem: size and seed
-        for dist_name, rec in records.items():
-            fig = fam.trajectory_figure(cfg, {dist_name: rec})
-            way = "_waypoints" if _chained(made[dist_name].distance) else ""
-            fig.savefig(results / f"{stem}_{dist_name}{way}_goals.png", dpi=80)
-            run.writer.add_figure(f"{dist_name}/trajectories", fig, 0)
+        for label, rec in records.items():
+            fig = fam.trajectory_figure(cfg, {label: rec})
+            way = "_waypoints" if _chained(dists[label.split("_")[0]]) else ""
+            fig.savefig(results / f"{stem}_{label}{way}_goals.png", dpi=80)
+            run.writer.add_figure(f"{label}/trajectories", fig, 0)
     write_json(run.dir / "goals.json", out)
     append_rows(results / "goals.csv", rows)
     run.finish({f"hparam/{d}_{split}_success": r[split]["success"]
@@ -194,7 +260,8 @@ def write_report(results_root):
     out = [f"# {root.name} goal reaching: success (%) of the library's default policies", "",
            f"Written by `python -m train.goals --report` from `{root}/goals.csv`. Ours: "
            "datasets regenerated by OGBench's protocol, the policies as the library's defaults "
-           "give them (`GoalReacher(distance, transitions)`); validation: the family's "
+           "give them (`GoalReacher(distance, transitions)`: reacher; `GoalPolicy().fit("
+           "distance, transitions)` with the job's budget: network); validation: the family's "
            "`validation_tasks` (none an evaluation task; the settings were chosen on them), "
            "evaluation: OGBench's five tasks, 50 episodes each. Mean over the seeds that ran "
            "(dataset seed with evaluation seed; their number in brackets). The published "
