@@ -275,3 +275,17 @@ def test_landmarks_in_high_dimension_are_the_exact_nearest_nodes():
     d, i = cKDTree(g.states_ / g.scale_).query(X / g.scale_, 4)
     np.testing.assert_array_equal(lm, i)
     np.testing.assert_allclose(off, d / d.max(1, keepdims=True))
+
+
+def test_a_feature_far_from_zero_keeps_faiss_exact():
+    # cube-single's standardised feature 4 sits at -7428 +- 1: float32's |x|^2 + |y|^2 - 2 x.y
+    # loses the neighbours unless the points are centred first
+    P = points(2000, 10) * 0.1
+    P[:, 0] += -7428.0
+    ref = NeighborSearch(P, "kdtree")
+    flat = NeighborSearch(P, "flat", threads=1)
+    np.testing.assert_array_equal(flat.query(P, 5)[1], ref.query(P, 5)[1])
+    np.testing.assert_array_equal(flat.self_join(0.2, 4).pairs,
+                                  np.unique(ref.self_join(0.2, 4).pairs, axis=0))
+    found = NeighborSearch(P, "hnsw", threads=1).query(P, 5)[1]
+    assert np.mean(found == ref.query(P, 5)[1]) > 0.95

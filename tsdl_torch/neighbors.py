@@ -123,6 +123,9 @@ class NeighborSearch:
         self.backend_ = self._pick(backend, bool(exact), cuda_points or _is_cuda(device))
         self.exact_ = self.backend_ != "hnsw"
         self.tree = None
+        self._center = P.mean(axis=0) if len(P) else np.zeros(self.dim)
+        self._radius2 = float(np.max(np.einsum("ij,ij->i", P - self._center, P - self._center),
+                                     initial=0.0))
         self._index = None
         self._torch_points = None
         if self.backend_ == "kdtree":
@@ -156,6 +159,19 @@ class NeighborSearch:
                    f"dimensions (exact=True would use a KD-tree, which degenerates there)")
         return "flat" if exact or self.n <= FLAT_MAX_POINTS else "hnsw"
 
+    def _f32(self, X):
+        """Rows for faiss: centred on the points' mean, then float32. Uncentred, a feature
+        far from 0 against its spread (cube-single's standardised feature 4: mean -7428, std
+        1) makes float32's ``|x|^2 + |y|^2 - 2 x.y`` useless: the flat index then found 26 % of
+        the 8 nearest of 20k states."""
+        return np.ascontiguousarray(X - self._center, dtype=np.float32)
+
+    def _slack(self, X):
+        """A bound on float32's error in a squared distance between centred rows of X and
+        the points (with a margin of 8 roundings)."""
+        q = np.max(np.einsum("ij,ij->i", X - self._center, X - self._center), initial=0.0)
+        return 8 * 2.0 ** -24 * 4 * (q + self._radius2)
+
     def _faiss_index(self):
         faiss = _faiss("NeighborSearch")
         with _faiss_threads(faiss, self._threads()):
@@ -164,7 +180,7 @@ class NeighborSearch:
             else:
                 index = faiss.IndexHNSWFlat(self.dim, self.hnsw_m)
                 index.hnsw.efConstruction = self.ef_construction
-            index.add(np.ascontiguousarray(self.points, dtype=np.float32))
+            index.add(self._f32(self.points))
         return index
 
     def _chunk(self):
@@ -230,12 +246,16 @@ class NeighborSearch:
             i = self._torch_topk(X, k)
         else:
             faiss = _faiss("NeighborSearch")
+            # the flat index asks for a few more, so that float32's near-ties at the k-th
+            # cannot push a nearer point out; their float64 distances then decide
+            kk = k if self.backend_ == "hnsw" else min(self.n, k + max(8, k // 4))
             with _faiss_threads(faiss, self._threads()):
                 if self.backend_ == "hnsw":
                     self._index.hnsw.efSearch = max(self.ef_search, k)
-                _, i = self._index.search(np.ascontiguousarray(X, dtype=np.float32), k)
+                _, i = self._index.search(self._f32(X), kk)
             i = i.astype(np.int64)
-        return _recheck(self.points, X, i)
+        d, i = _recheck(self.points, X, i)
+        return d[:, :k], i[:, :k]
 
     def _torch_topk(self, X, k):
         import torch
@@ -328,7 +348,7 @@ class NeighborSearch:
     def _range(self, X, r):
         """Candidate (row, point) pairs within a slightly widened r, from float32 distances;
         rows ascending."""
-        wide = r * (1 + 1e-4) + 1e-6  # float32's rounding must not drop a pair within r
+        wide = r * (1 + 1e-4) + 1e-6  # float rounding must not drop a pair within r
         if self.backend_ == "torch":
             import torch
             with _torch_threads(torch, self._threads()):
@@ -338,8 +358,8 @@ class NeighborSearch:
             return rows.cpu().numpy().astype(np.int64), cols.cpu().numpy().astype(np.int64)
         faiss = _faiss("NeighborSearch")
         with _faiss_threads(faiss, self._threads()):
-            lims, _, cols = self._index.range_search(np.ascontiguousarray(X, np.float32),
-                                                     wide * wide)
+            lims, _, cols = self._index.range_search(self._f32(X),
+                                                     wide * wide + self._slack(X))
         rows = np.repeat(np.arange(len(X)), np.diff(lims.astype(np.int64)))
         return rows.astype(np.int64), cols.astype(np.int64)
 
