@@ -288,7 +288,7 @@ class GoalPolicy(nn.Module):
         dev = s["device"]
         actions = torch.as_tensor(tr.actions, device=dev)
         actions = actions.long() if tr.discrete else self._scale_actions(actions.float())
-        opt = torch.optim.Adam(self.parameters(), lr=s["lr"])
+        opt = torch.optim.Adam(self.parameters(), lr=s["lr"], foreach=True)
         own = writer is None and log_dir is not None
         if own:
             from torch.utils.tensorboard import SummaryWriter
@@ -446,6 +446,7 @@ class _Samples:
         from .goals import _run_ends
         s = self.s = policy.settings
         self.policy, self.distance, self.targets = policy, distance, targets
+        self.threads = torch.get_num_threads()  # the caller's, kept through the searches
         self.rng = np.random.default_rng(s["seed"])
         self.n, dev = len(tr), s["device"]
         self.run_end = _run_ends(tr)
@@ -468,6 +469,15 @@ class _Samples:
             self.search_seconds += time.perf_counter() - t0
 
     def _fill(self, slots):
+        # numba's OpenMP searches set the OpenMP thread count that torch shares (2 after a
+        # search with 2 numba threads, under torch.set_num_threads(1)); restored after, since
+        # torch's small ops ran 6x slower with the extra thread beside other work
+        try:
+            self._search(slots)
+        finally:
+            torch.set_num_threads(self.threads)
+
+    def _search(self, slots):
         for i in range(0, len(slots), 16):  # 16 goals a call: 128 MB of float64 at 1M states
             part = slots[i:i + 16]
             D = self.sources.to(self.states_np[self.obs_row[self.pool[part]]])
