@@ -148,3 +148,17 @@ def test_renamed_names_still_work_with_a_deprecation_warning():
         warnings.simplefilter("error")
         with pytest.raises(AttributeError):
             T.no_such_name  # noqa: B018
+
+
+def test_bound_heap_applies_on_glibc_and_allocation_still_works():
+    import platform
+
+    import numpy as np
+
+    from tsdl_torch._threads import bound_heap
+    applied = bound_heap()
+    if platform.system() == "Linux" and platform.libc_ver()[0] == "glibc":
+        assert applied
+    a = np.ones(4_000_000)  # above the threshold: its own mapping
+    del a
+    assert np.ones(10).sum() == 10

@@ -38,7 +38,7 @@ import numpy as np
 
 from .. import collection
 from .._io import atomic_path, write_json
-from .._threads import set_threads
+from .._threads import bound_heap, set_threads
 from ..checkpoint import load
 from ..config import config_dict, parse_args, subconfig
 from ..data import Transitions
@@ -362,6 +362,7 @@ def compare(cfg, sets, distances, stage, label):
 def run_dataset(cfg: DatasetJobConfig):
     """Run the stages of ``cfg``; returns the metrics (also in ``metrics.json``)."""
     set_threads(cfg.threads)
+    bound_heap()  # a 1M-state fit otherwise fragments the heap to 11-12 GB
     name = family(cfg).dataset_name(cfg.env, cfg.dataset_type)
     folder = run_folder(cfg)  # a fixed name: running the job again resumes it
     cfg.run_name, cfg.run_root = folder.name, str(folder.parent)

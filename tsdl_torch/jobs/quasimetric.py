@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._threads import set_threads
+from .._threads import bound_heap, set_threads
 from ..checkpoint import load_checkpoint, save_checkpoint
 from ..config import config_dict, subconfig
 from ..distances import GraphDistance
@@ -124,6 +124,7 @@ def run_quasimetric(cfg: QuasimetricJobConfig):
     if cfg.device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"device={cfg.device!r} was asked for but no CUDA GPU is available")
     set_threads(cfg.threads)
+    bound_heap()  # a 1M-state fit otherwise fragments the heap to 11-12 GB
     torch.manual_seed(cfg.seed)
     run = Run(cfg, env_name, f"quasimetric-{cfg.head}", purge_step=purge)
     m = run.metrics
