@@ -94,7 +94,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     # the library's defaults, one policy for both distances
     assert rows[0]["settings"] == rows[2]["settings"] == "k16 kmax1024 h20 esc5"
     assert rows[4]["settings"] == rows[6]["settings"] == (
-        "256x2 T0.3 h1 fut0.7 rnd0.3 steps20")
+        "256x2 T0.1 h1 fut0.7 rnd0.3 steps20")
     assert float(rows[4]["goal_seconds"]) == 0  # a network needs no goal's search
     assert "cells:" in rows[0]["detail"] and len(rows[1]["detail"].split()) == 5
     assert all((tmp_path / "results" / f"{stem}_{d}_goals.png").exists()
@@ -173,7 +173,7 @@ def test_the_goal_job_fits_its_network_policy_once(tmp_path, monkeypatch):
     pol.settings["temperature"] = 1.0  # a file of other settings is refused, not reused
     pol.save(path)
     with pytest.raises(ValueError, match=r"fitted with temperature=1\.0, but the config asks "
-                                         r"for temperature=0\.3: delete it"):
+                                         r"for temperature=0\.1: delete it"):
         goals.main(args)
 
 

@@ -121,6 +121,12 @@ def test_the_neural_distance_is_called_directly_and_logged(tmp_path):
     pol = GoalPolicy(**{**FAST, "steps": 60, "log_every": 20}).fit(net, tr,
                                                                     log_dir=tmp_path / "tb")
     assert pol.targets_ == "direct" and pol.steps_ == 60 and len(pol.history_) == 3
+    # the stored latents through the head: the network's own distances
+    from tsdl_torch.policy import _Samples
+    data = _Samples(pol, net, tr, "direct")
+    a, b = np.arange(0, 40), np.arange(40, 80)
+    np.testing.assert_allclose(data._direct(a, b).numpy(), np.diag(net.pairwise(
+        data.states_np[a], data.states_np[b])), rtol=1e-4, atol=1e-5)
     assert set(pol.history_[0]) >= {"loss", "adv_mean", "adv_std", "weight_mean", "clipped",
                                     "undefined", "step"}
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
@@ -158,7 +164,7 @@ def test_save_and_load_give_identical_actions(tmp_path):
 
 
 def test_settings_are_checked_and_shown():
-    assert "temperature=0.3" in repr(GoalPolicy()) and "not fitted" in repr(GoalPolicy())
+    assert "temperature=0.1" in repr(GoalPolicy()) and "not fitted" in repr(GoalPolicy())
     for kw, msg in ((dict(hidden=0), "hidden must be >= 1; got 0"),
                     (dict(temperature=0.0), "temperature must be > 0; got 0.0"),
                     (dict(lookahead=1.5), "lookahead must be an integer; got 1.5"),

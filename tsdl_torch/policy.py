@@ -10,6 +10,7 @@ alone: no distance, no dataset.
 """
 from __future__ import annotations
 
+import contextlib
 import numbers
 import time
 
@@ -45,8 +46,10 @@ class GoalPolicy(nn.Module):
     The distance targets come from one batched call a step:
 
     * ``targets="direct"`` (the neural quasimetric and L2 under ``"auto"``): the distances of
-      the step's (s_t, g) and (s_{t+h}, g) pairs, through the network (a forward pass of 3 x
-      ``batch_size`` states, about as dear as the policy's own step).
+      the step's (s_t, g) and (s_{t+h}, g) pairs in one call. For the network, the latents of
+      every distinct dataset state are computed once at the start (4 bytes a latent
+      coordinate: 1 GB at 1M states of 256; without a ``StateTable``), and a step runs its
+      head on the 2 x ``batch_size`` pairs: about 1 ms.
     * ``targets="pool"`` (every other distance, the exact graph among them): the goals are drawn
       from a pool of ``pool_size`` dataset states whose distances from every distinct dataset
       state are precomputed (``distance.sources(states).to(pool)``: one reverse search a goal,
@@ -74,7 +77,8 @@ class GoalPolicy(nn.Module):
         squared error of the tanh output. Ignored for discrete actions.
     temperature : float > 0
         AWR temperature, in transitions per look-ahead step: the weight is
-        ``exp(A / (temperature * h))``.
+        ``exp(A / (temperature * h))``. 0.1 is GCIVL's alpha = 10 in these units; it beat 0.3
+        on PointMaze's validation tasks (100 against 97 %, medium navigate, exact).
     max_weight : float > 0
         Clip of the weights (OGBench: 100). A pair whose advantage is undefined (the goal
         unreachable from s_t and from s_{t+h}) weighs 0.
@@ -92,6 +96,8 @@ class GoalPolicy(nn.Module):
     refresh_share : float in [0, 1]
         The pool's search budget (above).
     batch_size : int >= 1
+        256: on the CPU a step of the 256 x 2 network costs about 5 ms, so a 600 s fit makes
+        about 70,000 of them (OGBench: 1024 a batch, 1M steps on a GPU).
     lr : float > 0
         Adam learning rate (constant).
     steps : int >= 1
@@ -134,10 +140,10 @@ class GoalPolicy(nn.Module):
     """
 
     def __init__(self, hidden=256, n_layers=2, fourier=0, fourier_scale=1.0,
-                 action_head="tanh_gaussian", temperature=0.3, max_weight=100.0, lookahead=1,
+                 action_head="tanh_gaussian", temperature=0.1, max_weight=100.0, lookahead=1,
                  p_future=0.7, p_random=0.3, p_self=0.0, discount=0.99, targets="auto",
                  pool_size=128, refresh_every=50, refresh_count=8, refresh_share=0.25,
-                 batch_size=1024, lr=3e-4, steps=200_000, time_limit=600.0, log_every=100,
+                 batch_size=256, lr=1e-3, steps=200_000, time_limit=600.0, log_every=100,
                  eval_every=5000, eval_tasks=20, seed=0, device="cpu"):
         super().__init__()
         I, R = numbers.Integral, numbers.Real
@@ -458,6 +464,11 @@ class _Samples:
         self.obs_row, self.next_row = inv[:self.n], inv[self.n:]
         self.states = torch.as_tensor(self.states_np, dtype=torch.float32, device=dev)
         self.search_seconds, self.last_refresh = 0.0, 0
+        self.Z = None
+        from .quasimetric import QuasimetricDistance
+        if (targets == "direct" and isinstance(distance, QuasimetricDistance)
+                and distance.table is None):
+            self.Z = self._latents(distance)
         if targets == "pool":
             t0 = time.perf_counter()
             self.sources = distance.sources(self.states_np)
@@ -469,18 +480,10 @@ class _Samples:
             self.search_seconds += time.perf_counter() - t0
 
     def _fill(self, slots):
-        # numba's OpenMP searches set the OpenMP thread count that torch shares (2 after a
-        # search with 2 numba threads, under torch.set_num_threads(1)); restored after, since
-        # torch's small ops ran 6x slower with the extra thread beside other work
-        try:
-            self._search(slots)
-        finally:
-            torch.set_num_threads(self.threads)
-
-    def _search(self, slots):
         for i in range(0, len(slots), 16):  # 16 goals a call: 128 MB of float64 at 1M states
             part = slots[i:i + 16]
-            D = self.sources.to(self.states_np[self.obs_row[self.pool[part]]])
+            with self._keep_threads():
+                D = self.sources.to(self.states_np[self.obs_row[self.pool[part]]])
             self.table[:, torch.as_tensor(part, device=self.table.device)] = torch.as_tensor(
                 D, dtype=torch.float32, device=self.table.device)
 
@@ -531,17 +534,47 @@ class _Samples:
         return (torch.as_tensor(rows, device=dev), self.states[here], self.states[goal], adv,
                 ht)
 
+    @contextlib.contextmanager
+    def _keep_threads(self):
+        """numba's OpenMP kernels (the graph's searches, the IQE head on the CPU) set the
+        OpenMP thread count that torch shares: 2 after a call with 2 numba threads, under
+        torch.set_num_threads(1). The caller's count is restored after each: torch's small
+        ops ran 6x slower with the extra thread beside other work."""
+        try:
+            yield
+        finally:
+            torch.set_num_threads(self.threads)
+
+    @torch.no_grad()
+    def _latents(self, model, chunk=65536):
+        """The network distance's latents of every distinct state, once (float32: 1 GB at 1M
+        states of 256 latents), so that a step runs the head alone."""
+        out = np.empty((len(self.states_np), model.config["latent_dim"]), np.float32)
+        for i in range(0, len(out), chunk):
+            x = torch.as_tensor(self.states_np[i:i + chunk], dtype=torch.float32,
+                                device=model.device)
+            out[i:i + chunk] = model.encode(x).float().cpu().numpy()
+        return out
+
     @torch.no_grad()
     def _direct(self, a, b):
         """Distances of the state pairs ``(states[a], states[b])``, in one call."""
         from .quasimetric import QuasimetricDistance
         dist = self.distance
+        if self.Z is not None:  # the head on the stored latents
+            idx = np.arange(len(a))
+            with self._keep_threads():
+                D = dist.latent_pairs(self.Z[a].astype(np.float64),
+                                      self.Z[b].astype(np.float64), idx, idx)
+            return torch.as_tensor(D, dtype=torch.float32, device=self.states.device)
         if isinstance(dist, QuasimetricDistance):
             X = self.states[torch.as_tensor(a, device=self.states.device)].to(dist.device)
             Y = self.states[torch.as_tensor(b, device=self.states.device)].to(dist.device)
-            return dist(X, Y).float().to(self.states.device)
+            with self._keep_threads():
+                return dist(X, Y).float().to(self.states.device)
         ua, ia = np.unique(a, return_inverse=True)
         ub, ib = np.unique(b, return_inverse=True)
-        D = dist.sources(self.states_np[ua]).pairs(ia.reshape(-1), self.states_np[ub],
-                                                  ib.reshape(-1))
+        with self._keep_threads():
+            D = dist.sources(self.states_np[ua]).pairs(ia.reshape(-1), self.states_np[ub],
+                                                      ib.reshape(-1))
         return torch.as_tensor(D, dtype=torch.float32, device=self.states.device)
