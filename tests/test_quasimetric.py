@@ -342,6 +342,27 @@ def test_resume_refuses_a_changed_training_config(tmp_path):
     assert fit(resume=True, precision="bf16").model.fit_precision_ == "bf16"
 
 
+
+def test_a_resumed_fit_keeps_the_time_it_had_spent(tmp_path):
+    from tsdl_torch.quasimetric.trainer import Trainer, train_config
+    batch = one_way_chain()
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    cfg = train_config(steps=4, warmup=1, local_pairs=8, candidate_pairs=8, global_sources=2,
+                       global_dests=8, source_pool=4, eval_every=4, eval_sources=4,
+                       eval_dests=8, holdout=0.0, time_limit=100.0)
+    first = Trainer(QuasimetricDistance(1, latent_dim=16, hidden=16), gd, batch, cfg)
+    first.train_step()
+    state = first.state_dict()
+    state["seconds"] = 90.0  # as if the stopped fit had run 90 of its 100 seconds
+    again = Trainer(QuasimetricDistance(1, latent_dim=16, hidden=16), gd, batch, cfg)
+    again.load_state_dict(state)
+    assert again._clock >= 90.0
+    # so the schedule is near its end and the budget has 10 seconds left, not 100
+    from tsdl_torch.quasimetric.trainer import _spent
+    assert _spent(again._t0, cfg.time_limit, reserve=11.0)
+    assert not _spent(first._t0, cfg.time_limit, reserve=11.0)
+
+
 def test_lr_schedule_spans_the_time_budget_when_it_comes_first():
     from tsdl_torch.config import make_config
     from tsdl_torch.quasimetric import TrainConfig

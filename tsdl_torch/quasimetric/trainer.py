@@ -256,7 +256,7 @@ class Trainer:
                     pool_src=data.pool_src.tolist(),
                     pool_dst=data.pool_dst.tolist() if self.cfg.reverse_pairs else [],
                     history=self.history_, step=self.step_, d_hi=self.d_hi,
-                    config=dataclasses.asdict(self.cfg))
+                    seconds=self._clock, config=dataclasses.asdict(self.cfg))
 
     def load_state_dict(self, state, source="the saved state"):
         """Continue from ``state_dict()``'s output. The training config must be the one the
@@ -284,6 +284,10 @@ class Trainer:
             data.pool_cols = data.cols_for(data.pool_dst)
         self.history_, self.step_, self.d_hi = list(state["history"]), state["step"], state["d_hi"]
         self.stage_step_ = self.step_
+        # the time budget goes on from where the stopped fit was, not afresh (a state written
+        # before "seconds" was saved counts from here)
+        self._t0 -= state.get("seconds", 0.0)
+        self._clock = time.perf_counter() - self._t0
         return self
 
     @property
