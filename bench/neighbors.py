@@ -3,7 +3,7 @@ and what the approximation does to the graph's distances.
 
     python bench/neighbors.py --data data/cube-single-play-v0-100x1001.npz
         [--env cube-single-v0] [--sizes 20000 50000 100000] [--sources 20] [--targets 1000]
-        [--threads 1] [--seed 1]
+        [--threads 1] [--seed 1] [--ef 32:40 64:40 128:80]
 
 For each size (the dataset's first n transitions), on the standardised unique states and with
 ``manipulation.graph_settings(env)`` (epsilon, n_neighbors):
@@ -12,10 +12,11 @@ For each size (the dataset's first n transitions), on the standardised unique st
   balls), of the exact index with HNSW's ball cap, and of HNSW; HNSW's recall of the exact k
   nearest, its recall of the exact ball pairs, and how often the cap binds (the share of
   states whose capped ball may hold more);
-* the graph: ``TSDLGraph.build`` on the exact index and on HNSW (seconds, edges per node), and
-  the exact distance of each on the same dataset pairs (``--sources`` x ``--targets``):
-  Spearman between the two, their mean and median relative difference on the pairs finite in
-  both, the pairs finite in one graph only, and each one's Spearman against
+* the graph: ``TSDLGraph.build`` on the exact index and on HNSW at each ``--ef`` (seconds,
+  edges per node), the edges HNSW's graph misses and adds, and the exact distance of each on
+  the same dataset pairs (``--sources`` x ``--targets``): Spearman between HNSW's and the
+  exact graph's, their mean and median relative difference on the pairs finite in both, the
+  pairs finite in one graph only, and each one's Spearman against
   ``manipulation.cube_travel`` (cube environments) or ``fewest_presses`` (puzzles).
 
 The process's peak memory (``ru_maxrss``) is printed at the end of each size. Nothing here is
@@ -33,7 +34,6 @@ from scipy.stats import spearmanr  # noqa: E402
 
 import tsdl_torch as T  # noqa: E402
 from tsdl_torch import manipulation  # noqa: E402
-from tsdl_torch.graph import _feature_scale  # noqa: E402
 from tsdl_torch.neighbors import NeighborSearch  # noqa: E402
 
 
@@ -80,6 +80,8 @@ def main():
     p.add_argument("--targets", type=int, default=1000)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--ef", type=lambda v: tuple(int(x) for x in v.split(":")), nargs="+",
+                   default=[(32, 40)], help="HNSW graphs to compare, efSearch:efConstruction")
     a = p.parse_args()
     T.set_threads(a.threads)
     full = T.Transitions.from_ogbench(a.data)
@@ -91,10 +93,12 @@ def main():
     for n in a.sizes:
         tr = full.subset(np.arange(min(n, len(full))))
         states = np.unique(np.concatenate([tr.observations, tr.next_observations]), axis=0)
-        z = states / _feature_scale(states)
+        std = states.std(axis=0)
+        z = states / np.where(std > 0, std, 1.0)  # the graph's standardised units
         s = search_figures(z, eps, k, cap, a.threads)
         print(f"\n== {len(tr)} transitions, {len(z)} states, {z.shape[1]} dims ==")
-        print(f"search: flat (whole balls) {s['flat_s']:.1f} s, flat capped {s['flat_cap_s']:.1f} s, "
+        print(f"search: flat (whole balls) {s['flat_s']:.1f} s, flat capped "
+              f"{s['flat_cap_s']:.1f} s, "
               f"HNSW (build + search) {s['hnsw_s']:.1f} s; HNSW recall of the {k} nearest "
               f"{s['knn_recall']:.4f}; ball pairs {s['pairs']}: kept by the cap "
               f"{s['cap_pair_recall']:.4f}, by HNSW {s['hnsw_pair_recall']:.4f}; cap binds at "
@@ -103,27 +107,34 @@ def main():
         X = tr.observations[rng.choice(len(tr), a.sources, replace=False)]
         Y = tr.observations[rng.choice(len(tr), a.targets, replace=False)]
         true = truth(a.env, X, Y)
-        D, rows = {}, []
-        for backend in ("flat", "hnsw"):
-            g, t = timed(T.TSDLGraph.build, tr, neighbors=dict(backend=backend,
-                                                              threads=a.threads), **settings)
-            D[backend], ts = timed(T.GraphDistance(g).pairwise, X, Y)
-            rows.append(f"{backend}: build {t:.1f} s, {g.n_edges / g.n_nodes:.1f} edges/node, "
+        D, G, rows = {}, {}, []
+        variants = [("flat", dict(backend="flat"))] + [
+            (f"hnsw ef {ef}/{efc}", dict(backend="hnsw", ef_search=ef, ef_construction=efc))
+            for ef, efc in a.ef]
+        for name, kw in variants:
+            g, t = timed(T.TSDLGraph.build, tr, neighbors=dict(kw, threads=a.threads),
+                         **settings)
+            D[name], ts = timed(T.GraphDistance(g).pairwise, X, Y)
+            rows.append(f"{name}: build {t:.1f} s, {g.n_edges / g.n_nodes:.1f} edges/node, "
                         f"capped {g.neighbors_['capped_share']:.4f}, search {ts:.1f} s, "
-                        f"Spearman vs truth {spearman(D[backend], true):.4f}, unreachable "
-                        f"{np.mean(~np.isfinite(D[backend])):.4f}")
-            del g
+                        f"Spearman vs truth {spearman(D[name], true):.4f}, unreachable "
+                        f"{np.mean(~np.isfinite(D[name])):.4f}")
+            G[name] = g.adjacency_ != 0
         print("graph: " + "\n       ".join(rows))
-        e, h = D["flat"], D["hnsw"]
-        both = np.isfinite(e) & np.isfinite(h) & (e > 0)
-        rel = np.abs(h[both] - e[both]) / e[both]
-        print(f"HNSW vs exact distances: Spearman {spearman(e, h):.4f}, relative difference "
-              f"mean {rel.mean():.4f} median {np.median(rel):.4f} (HNSW longer on "
-              f"{np.mean(h[both] > e[both] + 1e-9):.3f} of pairs, shorter on "
-              f"{np.mean(h[both] < e[both] - 1e-9):.3f}); finite in one only "
-              f"{np.mean(np.isfinite(e) != np.isfinite(h)):.4f}")
-        print(f"peak memory so far {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20:.2f} GB",
-              flush=True)
+        e = D["flat"]
+        for name, _ in variants[1:]:
+            h = D[name]
+            shared = G["flat"].multiply(G[name]).nnz
+            both = np.isfinite(e) & np.isfinite(h) & (e > 0)
+            rel = np.abs(h[both] - e[both]) / e[both]
+            print(f"{name} vs exact: edges missed {1 - shared / G['flat'].nnz:.4f}, added "
+                  f"{1 - shared / G[name].nnz:.4f}; distances: Spearman {spearman(e, h):.4f}, "
+                  f"relative difference mean {rel.mean():.4f} median {np.median(rel):.4f} "
+                  f"(longer on {np.mean(h[both] > e[both] + 1e-9):.3f} of pairs, shorter on "
+                  f"{np.mean(h[both] < e[both] - 1e-9):.3f}); finite in one only "
+                  f"{np.mean(np.isfinite(e) != np.isfinite(h)):.4f}")
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+        print(f"peak memory so far {peak:.2f} GB", flush=True)
 
 
 if __name__ == "__main__":
