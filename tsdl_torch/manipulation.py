@@ -354,7 +354,9 @@ def make_dataset(env_name, dataset_type="play", n_episodes=None, episode_steps=N
 
 #: The recommended graph of each environment's 1M-transition datasets (play and noisy), with
 #: :data:`N_NEIGHBORS` and :data:`STANDARDIZE`: epsilon in standardised units (each feature over
-#: its std). Chosen by the sweep of ``bench/manipulation_graph.py`` (docs/manipulation.md).
+#: its std). ``bench/manipulation_epsilon.py`` sweeps them against the truths
+#: (docs/manipulation.md, "Graph settings"): at 100k no setting of the three suits both cube
+#: and puzzle, so they stay.
 EPSILON = {env: 0.5 for env in ENV_NAMES}
 #: The k-nearest rule added to the epsilon-ball: in 28-83 dimensions a ball of radius 0.5
 #: holds about one other state, so the k nearest give the graph its edges.
