@@ -5,7 +5,8 @@ amortised, through a neural quasimetric), and the discounted k-nearest-neighbour
 that uses them.
 
 * data: :class:`Transitions`, :func:`collect`
-* the graph: :class:`TSDLGraph` (Algorithm 1), :func:`sparsify` (Algorithm 2)
+* the graph: :class:`TSDLGraph` (Algorithm 1), :func:`sparsify` (Algorithm 2), on
+  :class:`NeighborSearch` (a KD-tree in low dimension, faiss beyond: ``tsdl_torch.neighbors``)
 * distances, one interface: :class:`Distance`, :class:`GraphDistance`, :class:`L2Distance`,
   :class:`QuasimetricDistance` (``tsdl_torch.quasimetric``); :class:`WaypointDistance` chains
   any of them through short hops between waypoints
@@ -25,11 +26,13 @@ from .dknn import DkNN
 from .evaluation import evaluate
 from .goals import GoalReacher, evaluate_goals
 from .graph import TSDLGraph, sparsify
+from .neighbors import NeighborSearch
 from .policy import GoalPolicy
 from .quasimetric import QuasimetricDistance
 from .waypoints import WaypointDistance
 
-__all__ = ["Transitions", "collect", "TSDLGraph", "sparsify", "Distance", "NeighborIndex",
+__all__ = ["Transitions", "collect", "TSDLGraph", "sparsify", "NeighborSearch", "Distance",
+           "NeighborIndex",
            "GraphDistance", "L2Distance", "QuasimetricDistance", "WaypointDistance", "load", "DkNN", "evaluate",
            "GoalReacher", "GoalPolicy", "evaluate_goals",
            "set_threads", "envs", "__version__"]
