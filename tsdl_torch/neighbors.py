@@ -67,7 +67,8 @@ class NeighborSearch:
     Parameters
     ----------
     points : array or torch.Tensor (n, d)
-        Finite (no rows is allowed: every query then finds nothing). A CUDA tensor selects the torch backend under ``"auto"``.
+        Finite (no rows is allowed: every query then finds nothing). A CUDA tensor selects
+        the torch backend under ``"auto"``.
     backend : {"auto", "kdtree", "flat", "hnsw", "torch"}
         See the module's docstring; ``"auto"`` picks by :data:`KDTREE_MAX_DIM` and
         :data:`FLAT_MAX_POINTS`.
