@@ -384,3 +384,17 @@ def test_files_of_earlier_parameter_versions_load_with_a_warning(tmp_path):
         torch.save(bad, tmp_path / "bad.pt")
         with pytest.raises(ValueError, match=match):
             T.load(tmp_path / "bad.pt")
+
+
+def test_many_dimensions_search_candidates_with_faiss_and_act_the_same():
+    pytest.importorskip("faiss")
+    tr = line_world()
+    pad = lambda X: np.c_[X, np.zeros((len(X), 11))]  # the line in 12 dimensions
+    wide = T.Transitions(pad(tr.observations), tr.actions, tr.rewards,
+                         pad(tr.next_observations), tr.terminated, tr.truncated, n_actions=2)
+    low = GoalReacher(T.L2Distance(), tr, horizon=3)
+    high = GoalReacher(T.L2Distance(), wide, horizon=3)
+    assert low.tree_.backend_ == "kdtree" and high.tree_.backend_ != "kdtree"
+    X = np.arange(10.0)[:, None] + 0.2
+    np.testing.assert_array_equal(high.act(pad(X), pad(np.array([[7.0]]))[0]),
+                                  low.act(X, [7.0]))

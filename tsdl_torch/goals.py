@@ -14,13 +14,13 @@ import warnings
 from collections import OrderedDict
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from ._checks import check_choice, check_scalar, check_states
 from .checkpoint import (arrays, load_object, object_from_payload, object_payload, register,
                          save_object, tensors)
 from .data import Transitions
 from .distances import Distance
+from .neighbors import NeighborSearch
 
 # 1: scale None searched raw states, escape_radius in its units; 2: rule, near_goal, escapes,
 # min_move and min_progress; 3: all of them dropped; 4: the escapes back, on by default (the
@@ -35,8 +35,9 @@ _REMOVED = ("rule", "near_goal", "min_move", "min_progress")
 class GoalReacher:
     """A goal-conditioned policy from a distance and the transitions it was learned from.
 
-    For the current state s and a goal g, the ``k`` dataset samples nearest to s (a KD-tree
-    over the samples in transition units, ``scale``) are candidates. Each scores the least
+    For the current state s and a goal g, the ``k`` dataset samples nearest to s (a
+    :class:`~tsdl_torch.neighbors.NeighborSearch` over the samples in transition units,
+    ``scale``: a KD-tree in low dimension, faiss beyond) are candidates. Each scores the least
     distance to g of its next ``horizon`` states in its episode; the policy copies the
     action of the best one (a continuous action as it is). Where none of them
     promises progress (no score below the nearest candidates' own distance to g), the
@@ -105,8 +106,9 @@ class GoalReacher:
     ----------
     states_ : ndarray (m, d)
         The distinct states the scores read (samples and their successors).
-    tree_ : scipy.spatial.cKDTree
-        The candidate search over the scaled samples.
+    tree_ : NeighborSearch
+        The candidate search over the scaled samples (its ``backend_``: a KD-tree up to 8
+        dimensions; faiss's exact or HNSW index beyond, by size).
     scale_ : ndarray (d,)
         The search's feature scale.
     step_ : float
@@ -159,7 +161,7 @@ class GoalReacher:
         inv = inv.reshape(-1)
         self._obs_row, self._next_row = inv[:len(tr)], inv[len(tr):]
         self._z, self._z_next = tr.observations / self.scale_, tr.next_observations / self.scale_
-        self.tree_ = cKDTree(self._z)
+        self.tree_ = NeighborSearch(self._z)
         self.step_ = _median_step(self._z, self._z_next)
         self._sources = None
         self._goals = OrderedDict()  # goal -> distances of states_ (shared with variants)
@@ -292,8 +294,7 @@ class GoalReacher:
         k, here0 = self.k, None
         while len(rows):
             k = min(k, self.tree_.n)
-            _, cand = self.tree_.query(z[rows], k=k)
-            cand = np.asarray(cand).reshape(len(rows), k)
+            cand = self._nearest(z[rows], k)
             here = d[self._obs_row[cand]].min(axis=1)  # how far the goal is, by the nearest
             here0 = here if here0 is None else here0
             s = score[cand]
@@ -304,6 +305,13 @@ class GoalReacher:
                 return rows[stuck], here0
             rows, k = rows[stuck], 2 * k  # widen where no candidate promises the progress
         return rows, here0
+
+    def _nearest(self, z, k):
+        """The ``k`` samples nearest to each row of ``z`` ``(n, d)``: ``(n, k)`` indices. An
+        approximate search (HNSW) that found fewer repeats a row's nearest in the gaps."""
+        _, cand = self.tree_.query(z, k=k)
+        cand = np.asarray(cand).reshape(len(z), k)
+        return np.where(cand < 0, cand[:, :1], cand)
 
     def reset(self):
         """Forget the escapes under way (a new episode); returns ``self``."""
@@ -346,8 +354,10 @@ class GoalReacher:
         sample within the radius leads at least as near."""
         d, _ = self._distances(g)
         key = g.tobytes()
+        # HNSW answers a ball with its nearest only: ask for as many as an escape scores
+        cap = None if self.tree_.exact_ else self.escape_samples
         ball = np.sort(np.asarray(self.tree_.query_ball_point(
-            zi, self.escape_radius * self.step_), np.int64))
+            zi, self.escape_radius * self.step_, cap=cap), np.int64))
         if len(ball):
             # an episode's first row within the radius: a cluster that stands still holds a
             # few episodes of many rows each, and the episodes that leave it would be drawn
@@ -396,8 +406,7 @@ class GoalReacher:
             return -1
         p["row"] = int(m)
         target = self._z_next[m + self._LEAD]
-        _, cand = self.tree_.query(zi, k=min(self.k, self.tree_.n))
-        cand = np.atleast_1d(cand)
+        cand = self._nearest(zi[None], min(self.k, self.tree_.n))[0]
         # where each candidate's move would take the agent (its move from here, not from
         # where the candidate was: a far candidate's own successor says little)
         lands = zi + self._z_next[cand] - self._z[cand]
