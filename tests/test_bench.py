@@ -22,6 +22,7 @@ BENCHES = {
                                 ["puzzle-3x3-play-v0", "min/core/100k"]),
     "maze_epsilon": (["--data", "{tmp}/maze.npz", "--epsilons", "0.1", "0.2", "--sources", "3",
                       "--targets", "30"], ["edges/node", "dataset: spearman"]),
+    "goal_policy": (["--sizes", "16x1"], ["GoalPolicy 16x1", "batch of 256"]),
     "quasimetric_step": (["--repeat", "1", "--episodes", "5"],
                          ["IQE inference", "IQE components", "Acrobot training step"]),
 }
