@@ -268,8 +268,10 @@ def test_one_job_serves_a_manipulation_dataset(tmp_path, monkeypatch):
     assert set(m["full"]["goals"]) == {"all", "near", "far"}
     assert goals.main(args + ["record=1"]) == 0
     rows = rows_of(tmp_path / "results" / "goals.csv")
-    assert [(r["distance"], r["tasks"]) for r in rows] == [("exact", "validation"),
-                                                            ("exact", "evaluation")]
+    # both policies of the job on the exact distance: GoalReacher and the GoalPolicy network
+    assert sorted((r["distance"], r["policy"], r["tasks"]) for r in rows) == [
+        ("exact", "network", "evaluation"), ("exact", "network", "validation"),
+        ("exact", "reacher", "evaluation"), ("exact", "reacher", "validation")]
     assert (tmp_path / "results" / f"{name}_exact_goals.png").exists()
     before = sorted(p.name for p in (tmp_path / "runs").iterdir())
     with pytest.raises(ValueError, match=r"dataset_type must be one of \['play', 'noisy'\] "
