@@ -58,6 +58,18 @@ class Distance:
         return check_states(X, name, dim=self.dim)
 
 
+def check_distance_and_batch(distance, transitions):
+    """Raise ``ValueError`` unless ``distance`` is a Distance and ``transitions`` a Transitions
+    batch (what a policy learned from a distance and its batch takes)."""
+    from .data import Transitions
+    if not isinstance(distance, Distance):
+        raise ValueError(f"distance must be a tsdl_torch Distance; got "
+                         f"{type(distance).__name__}")
+    if not isinstance(transitions, Transitions):
+        raise ValueError(f"transitions must be a Transitions batch; got "
+                         f"{type(transitions).__name__}")
+
+
 class SourceSet:
     """Distances from a fixed set of sources to any targets (made by ``Distance.sources``).
 
@@ -509,12 +521,7 @@ class EpisodeBound(Distance):
     def __init__(self, distance, transitions):
         from .data import Transitions
         from .graph import RowLookup
-        if not isinstance(distance, Distance):
-            raise ValueError(f"distance must be a tsdl_torch Distance; got "
-                             f"{type(distance).__name__}")
-        if not isinstance(transitions, Transitions):
-            raise ValueError(f"transitions must be a Transitions batch; got "
-                             f"{type(transitions).__name__}")
+        check_distance_and_batch(distance, transitions)
         if transitions.episodes is None:
             raise ValueError("transitions must carry episodes (Transitions(..., episodes=...)) "
                              "for the steps along them; got episodes=None")

@@ -19,7 +19,7 @@ from ._checks import check_choice, check_scalar, check_states
 from .checkpoint import (arrays, load_object, object_from_payload, object_payload, register,
                          save_object, tensors)
 from .data import Transitions
-from .distances import Distance
+from .distances import check_distance_and_batch
 from .neighbors import NeighborSearch
 
 # 1: scale None searched raw states, escape_radius in its units; 2: rule, near_goal, escapes,
@@ -121,12 +121,7 @@ class GoalReacher:
     def __init__(self, distance, transitions, k=16, horizon=20, k_max=1024, scale="transitions",
                  escape_radius=5.0, escape_horizons=None, escape_samples=1024, goal_check=None,
                  cache=8):
-        if not isinstance(distance, Distance):
-            raise ValueError(f"distance must be a tsdl_torch Distance; got "
-                             f"{type(distance).__name__}")
-        if not isinstance(transitions, Transitions):
-            raise ValueError(f"transitions must be a Transitions batch; got "
-                             f"{type(transitions).__name__}")
+        check_distance_and_batch(distance, transitions)
         self.distance, self.transitions = distance, transitions
         self.k = check_scalar(k, "k", numbers.Integral, low=1)
         self.k_max = self.k if k_max is None else check_scalar(k_max, "k_max",

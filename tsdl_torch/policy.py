@@ -20,8 +20,7 @@ from torch import nn
 
 from ._checks import check_choice, check_scalar, check_states
 from .checkpoint import load_object, register, save_object
-from .data import Transitions
-from .distances import Distance, L2Distance
+from .distances import L2Distance, check_distance_and_batch
 
 _PARAMS_VERSION = 1
 _HEADS = ("tanh_gaussian", "deterministic")
@@ -264,12 +263,7 @@ class GoalPolicy(nn.Module):
             Show a progress bar.
         """
         s = self.settings
-        if not isinstance(distance, Distance):
-            raise ValueError(f"distance must be a tsdl_torch Distance; got "
-                             f"{type(distance).__name__}")
-        if not isinstance(transitions, Transitions):
-            raise ValueError(f"transitions must be a Transitions batch; got "
-                             f"{type(transitions).__name__}")
+        check_distance_and_batch(distance, transitions)
         tr = transitions
         if distance.dim is not None and distance.dim != tr.state_dim:
             raise ValueError(f"distance measures states of {distance.dim} features, but the "
