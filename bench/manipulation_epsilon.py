@@ -3,9 +3,11 @@
 
     python bench/manipulation_epsilon.py --env cube-single-v0
         --data data/cube-single-play-v0-100x1001.npz
-        [--epsilons 0.25 0.5 1 2] [--neighbors 0 8 16] [--raw] [--sources 20] [--targets 1000]
+        [--epsilons 0.25 0.5 1 2] [--neighbors 0 8 16] [--units std|raw|transitions]
+        [--sources 20] [--targets 1000]
 
-For each epsilon (standardised units, or raw ones with ``--raw``) and each ``n_neighbors``
+For each epsilon (in the graph's units: ``--units std``, standardised, the default; ``raw``;
+``transitions``, each feature's mean change per transition) and each ``n_neighbors``
 (0: the epsilon-ball alone) on a dataset of ``manipulation.make_dataset``: the graph's edges per
 node, its build seconds, the process's peak memory, the share of states whose ball the
 neighbour search's cap may have cut (``graph.neighbors_``), the search seconds, and the exact
@@ -49,13 +51,16 @@ def main():
     p.add_argument("--epsilons", type=float, nargs="+", default=[0.25, 0.5, 1.0, 2.0])
     p.add_argument("--neighbors", type=int, nargs="+", default=[0, 8, 16],
                    help="n_neighbors of the graph (0: none, the epsilon-ball alone)")
-    p.add_argument("--raw", action="store_true", help="no standardisation (epsilon in raw units)")
+    p.add_argument("--units", default="std", choices=("std", "raw", "transitions"),
+                   help="the graph's feature units (TSDLGraph.build's standardize)")
+    p.add_argument("--raw", action="store_true", help="the same as --units raw")
     p.add_argument("--sources", type=int, default=20)
     p.add_argument("--targets", type=int, default=1000)
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--threads", type=int, default=1)
     a = p.parse_args()
     T.set_threads(a.threads)
+    standardize = {"std": True, "raw": False}.get("raw" if a.raw else a.units, a.units)
     path = Path(a.data)
     tr = T.Transitions.from_ogbench(path)
     val = T.Transitions.from_ogbench(path.with_name(path.stem + "-val.npz"))
@@ -65,13 +70,13 @@ def main():
             "val": (X, val.observations[rng.choice(len(val), a.targets, replace=False)])}
     true = {k: truth(a.env, *v) for k, v in sets.items()}
     print(f"{path.name}: {len(tr)} transitions, {tr.state_dim} dims; {a.sources} x {a.targets} "
-          f"pairs a set; standardize={not a.raw}; {a.threads} thread(s)")
+          f"pairs a set; standardize={standardize!r}; {a.threads} thread(s)")
     print(f"{'epsilon':>8} {'k':>3} {'edges/node':>10} {'build s':>8} {'peak GB':>8} "
           f"{'capped':>7} {'search s':>9}  "
           + "  ".join(f"{k + ': spearman / scale / error / unreachable':>44}" for k in sets))
     for k, eps in sorted((k, e) for e in a.epsilons for k in a.neighbors):
         t0 = time.perf_counter()
-        g = T.TSDLGraph.build(tr, eps, standardize=not a.raw, n_neighbors=k or None)
+        g = T.TSDLGraph.build(tr, eps, standardize=standardize, n_neighbors=k or None)
         build = time.perf_counter() - t0
         gd = T.GraphDistance(g)
         cells, search = [], 0.0

@@ -72,6 +72,32 @@ def test_standardize_scales_the_balls():
     np.testing.assert_allclose(std.scale_, np.concatenate([obs, nxt]).std(axis=0))
 
 
+def test_transition_units_keep_a_rarely_changing_feature_apart():
+    # an "arm" (feature 0) moves 1 a step; a "button" (feature 1) flips once in 20 steps: in
+    # transition units the flip costs 20 arm steps, so a ball of 3 joins states of one button
+    # value only, where standardised units (arm std 5.8, button std 0.5) join across
+    x = np.arange(20.0)
+    button = (x >= 10).astype(float)
+    obs = np.stack([x, button], 1)
+    nxt = np.stack([x + 1, (x + 1 >= 10).astype(float)], 1)
+    batch = make_batch(obs, [0] * 20, nxt)
+    scale = T.graph.feature_scale(batch, "transitions")
+    np.testing.assert_allclose(scale, [1.0, 1 / 20])
+    tr = T.TSDLGraph.build(batch, 3.0, standardize="transitions")
+    assert tr.params["standardize"] == "transitions"
+    np.testing.assert_allclose(tr.scale_, scale)
+    coo = tr.adjacency_.tocoo()
+    s = tr.states_
+    cross = s[coo.row, 1] != s[coo.col, 1]
+    assert cross.sum() == 1  # the one transition that flips it, no ball
+    std = T.TSDLGraph.build(batch, 3.0 * 5.77, standardize=True)  # about the same arm reach
+    coo = std.adjacency_.tocoo()
+    assert (std.states_[coo.row, 1] != std.states_[coo.col, 1]).sum() > 1
+    with pytest.raises(ValueError, match="standardize must be True, False or 'transitions'; "
+                                         "got 'std'"):
+        T.TSDLGraph.build(batch, 3.0, standardize="std")
+
+
 def test_graph_is_sparse_and_bad_parameters_are_rejected():
     batch = small()
     g = T.TSDLGraph.build(batch, 0.6)

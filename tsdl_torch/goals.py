@@ -20,6 +20,7 @@ from .checkpoint import (arrays, load_object, object_from_payload, object_payloa
                          save_object, tensors)
 from .data import Transitions
 from .distances import check_distance_and_batch
+from .graph import feature_scale
 from .neighbors import NeighborSearch
 
 # 1: scale None searched raw states, escape_radius in its units; 2: rule, near_goal, escapes,
@@ -479,16 +480,10 @@ _SAVED = ("k", "horizon", "k_max", "escape_radius", "escape_horizons", "escape_s
 def _search_scale(tr, scale):
     """The candidate search's feature scale (see GoalReacher's ``scale``)."""
     d = tr.state_dim
-    std = tr.observations.std(axis=0)
-    std = np.where(std > 0, std, 1.0)
-    if scale is None:
-        return np.ones(d)
-    if isinstance(scale, str):
-        check_choice(scale, "scale", ("transitions", "std"))
-        if scale == "std":
-            return std
-        change = np.abs(tr.next_observations - tr.observations).mean(axis=0)
-        return np.where(change > 0, change, std)
+    if scale is None or isinstance(scale, str):
+        if scale is not None:
+            check_choice(scale, "scale", ("transitions", "std"))
+        return feature_scale(tr, scale)
     arr = np.asarray(scale, np.float64)
     if arr.shape != (d,) or not np.all(np.isfinite(arr) & (arr > 0)):
         raise ValueError(f"scale must be 'transitions', 'std', None or {d} positive numbers; "

@@ -88,8 +88,12 @@ class TSDLGraph:
             ``directed=False`` the distance is Isomap's undirected geodesic, in state units.
         directed : bool
             ``False`` adds every edge in both directions, keeping the smaller weight.
-        standardize : bool
-            Divide each feature by its standard deviation over the states before any L2 distance.
+        standardize : bool or "transitions"
+            Divide each feature by a scale before any L2 distance: True, its standard deviation
+            over the states; "transitions", its mean absolute change per transition (its std
+            where it never changes), so that a feature that moves every step (a robot's arm)
+            weighs less than one that rarely moves (a button), and a ball joins states that
+            share the rare features (:func:`feature_scale`). False: the states as given.
         n_neighbors : int >= 1, optional
             Also give each state the neighbourhood of ISOMAP's k-nearest-neighbour rule: s and
             t are neighbours if t is one of the ``n_neighbors`` nearest states of s or s one of
@@ -123,8 +127,9 @@ class TSDLGraph:
         check_choice(weighting, "weighting", WEIGHTINGS)
         if not isinstance(directed, (bool, np.bool_)):
             raise ValueError(f"directed must be a bool; got {directed!r}")
-        if not isinstance(standardize, (bool, np.bool_)):
-            raise ValueError(f"standardize must be a bool; got {standardize!r}")
+        if not (isinstance(standardize, (bool, np.bool_)) or standardize == "transitions"):
+            raise ValueError(f"standardize must be True, False or 'transitions'; got "
+                             f"{standardize!r}")
         if n_neighbors is not None:
             check_scalar(n_neighbors, "n_neighbors", numbers.Integral, low=1)
         search_kw = _search_keywords(neighbors)
@@ -135,7 +140,8 @@ class TSDLGraph:
         inverse = inverse.reshape(-1)
         src, dst = inverse[:n], inverse[n:]
         n_nodes = len(states)
-        scale = _feature_scale(states) if standardize else np.ones(states.shape[1])
+        scale = feature_scale(transitions, {True: "std", False: None}.get(standardize, standardize),
+                              states)
         z = states / scale
 
         # Transition edges, weight 1 (self-loops carry no information for shortest paths).
@@ -188,7 +194,7 @@ class TSDLGraph:
         states, src, dst, u, v = states[order], rank[src], rank[dst], rank[u], rank[v]
         adjacency = _csr(u, v, w, n_nodes)
         params = dict(epsilon=float(epsilon), weighting=weighting, directed=bool(directed),
-                      standardize=bool(standardize))
+                      standardize=standardize if isinstance(standardize, str) else bool(standardize))
         if n_neighbors is not None:
             params["n_neighbors"] = int(n_neighbors)
         graph = cls(states, adjacency, scale, src, dst, states, np.arange(n_nodes), params)
@@ -283,6 +289,20 @@ def _norms(v):
 def _feature_scale(states):
     std = states.std(axis=0)
     return np.where(std > 0, std, 1.0)
+
+
+def feature_scale(transitions, kind, states=None):
+    """Each feature's unit, ``(d,)``: ``"std"`` its standard deviation over ``states``
+    (default: the batch's observations); ``"transitions"`` its mean absolute change per
+    transition of the batch (the std where it never changes); None ones. What
+    ``TSDLGraph.build``'s ``standardize`` and ``GoalReacher``'s ``scale`` divide by."""
+    std = _feature_scale(transitions.observations if states is None else states)
+    if kind is None:
+        return np.ones(len(std))
+    if kind == "std":
+        return std
+    change = np.abs(transitions.next_observations - transitions.observations).mean(axis=0)
+    return np.where(change > 0, change, std)
 
 
 def _row_keys(X):

@@ -163,8 +163,10 @@ class DatasetJobConfig(QuasimetricJobConfig):
                                   low_open=True)
     n_neighbors: Optional[int] = _f(None, "k-nearest neighbourhood added to the epsilon-ball "
                                     "(default: the family's N_NEIGHBORS; 0: none)", low=0)
-    standardize: Optional[bool] = _f(None, "standardise the features before the graph's L2 "
-                                     "(default: the family's: mazes no, manipulation yes)")
+    standardize: Optional[object] = _f(None, "the graph's feature units: true (each feature's "
+                                       "std), false (as given) or transitions (each feature's "
+                                       "mean change per transition); default: the family's",
+                                       choices=(True, False, "transitions"))
     k_landmark: int = _f(default_of(GraphDistance, "k_landmark"),
                          "L2-nearest nodes of a novel position (landmark extension)", low=1)
     stages: list = _f(("data", "graph", "neural", "evaluate"), "stages to run: data alone "
