@@ -352,25 +352,30 @@ def make_dataset(env_name, dataset_type="play", n_episodes=None, episode_steps=N
 # The graph, and the cubes' travel
 # --------------------------------------------------------------------------------------------
 
-#: The recommended graph of each environment's 1M-transition datasets (play and noisy), with
-#: :data:`N_NEIGHBORS` and :data:`STANDARDIZE`: epsilon in standardised units (each feature over
-#: its std). ``bench/manipulation_epsilon.py`` sweeps them against the truths
-#: (docs/manipulation.md, "Graph settings"): at 100k no setting of the three suits both cube
-#: and puzzle, so they stay.
-EPSILON = {env: 0.5 for env in ENV_NAMES}
-#: The k-nearest rule added to the epsilon-ball: in 28-83 dimensions a ball of radius 0.5
-#: holds about one other state, so the k nearest give the graph its edges.
-N_NEIGHBORS = 8
-#: Standardise the features before the graph's L2 (the arm's joint velocities and the objects'
-#: positions live on different scales).
-STANDARDIZE = True
+#: The recommended graph of each environment's datasets (play and noisy), by environment id,
+#: with :data:`N_NEIGHBORS` and :data:`STANDARDIZE` (``bench/manipulation_epsilon.py`` sweeps
+#: them against the truths; docs/manipulation.md, "Graph settings"). Epsilon is in the graph's
+#: units. The puzzles: each feature over its mean change per transition ("transitions"), an
+#: epsilon-ball of 50 (about 8 median transitions) and no k-nearest rule: a button that rarely
+#: changes then weighs so much that a ball never joins two button configurations, and only the
+#: data's presses change them (100k puzzle-3x3: Spearman against the fewest presses 0.74 against
+#: -0.005 with the standardised k-nearest graph). The cubes: standardised, a ball of 0.5 with the
+#: 8 nearest (in transition units the cubes' rarely turning orientation splits the graph:
+#: Spearman 0.06-0.13, up to 29 % of pairs unreachable). Scene: the cubes' (not swept).
+EPSILON = {env: 50.0 if env in PUZZLE_ENV_NAMES else 0.5 for env in ENV_NAMES}
+#: The k-nearest rule added to the epsilon-ball (0: none): in 28-40 standardised dimensions a
+#: ball of radius 0.5 holds about one other state, so the k nearest give the graph its edges.
+N_NEIGHBORS = {env: 0 if env in PUZZLE_ENV_NAMES else 8 for env in ENV_NAMES}
+#: The graph's feature units (``TSDLGraph.build``'s ``standardize``).
+STANDARDIZE = {env: "transitions" if env in PUZZLE_ENV_NAMES else True for env in ENV_NAMES}
 
 
 def graph_settings(env_name):
     """The recommended graph of an environment's datasets, as ``TSDLGraph.build``'s keywords:
     ``T.TSDLGraph.build(batch, **manipulation.graph_settings(env_name))``."""
-    return dict(epsilon=EPSILON[_check_env_name(env_name)], n_neighbors=N_NEIGHBORS,
-                standardize=STANDARDIZE)
+    env = _check_env_name(env_name)
+    return dict(epsilon=EPSILON[env], n_neighbors=N_NEIGHBORS[env] or None,
+                standardize=STANDARDIZE[env])
 
 
 _ARM_FEATURES = 19  # the observation's arm part, before the objects'
