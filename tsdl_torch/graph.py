@@ -163,21 +163,21 @@ class TSDLGraph:
             # Proportional weights divide by the longest transition leaving each state, so a
             # state whose transitions all have length 0 (d_t = 0) gets no epsilon-edges.
             longest = np.zeros(n_nodes)
-            np.maximum.at(longest, t_u, _norms(z[t_u] - z[t_v]))
+            np.maximum.at(longest, t_u, _lengths(z, t_u, t_v))
             keep = longest[e_u] > 0
             e_u, e_v = e_u[keep], e_v[keep]
-            e_w = _norms(z[e_u] - z[e_v]) / longest[e_u]
+            e_w = _lengths(z, e_u, e_v) / longest[e_u]
         else:  # every state that starts a transition, even one of length 0
             starts = np.zeros(n_nodes, bool)
             starts[src] = True
             keep = starts[e_u]
             e_u, e_v = e_u[keep], e_v[keep]
-            e_w = np.ones(len(e_u)) if weighting == "binary" else _norms(z[e_u] - z[e_v])
+            e_w = np.ones(len(e_u)) if weighting == "binary" else _lengths(z, e_u, e_v)
 
         # Transition edges first so that, among duplicates, they win over epsilon-edges.
         u = np.concatenate([t_u, e_u])
         v = np.concatenate([t_v, e_v])
-        t_w = _norms(z[t_u] - z[t_v]) if weighting == "l2" else np.ones(len(t_u))
+        t_w = _lengths(z, t_u, t_v) if weighting == "l2" else np.ones(len(t_u))
         w = np.concatenate([t_w, e_w])
         rank = np.concatenate([np.zeros(len(t_u), np.int8), np.ones(len(e_u), np.int8)])
         u, v, w = _dedupe(u, v, w, rank)
@@ -268,6 +268,16 @@ def _search_keywords(neighbors):
         return kw
     raise ValueError(f"neighbors must be one of {sorted(BACKENDS)} or a dict of NeighborSearch's "
                      f"keywords; got {neighbors!r}")
+
+
+def _lengths(z, u, v):
+    """``_norms(z[u] - z[v])`` in blocks of edges: at once it holds three (edges, dim) arrays,
+    40 GB for the 30 edges a node of 1M states in 55 dimensions."""
+    out = np.empty(len(u))
+    step = max(1, (1 << 22) // max(1, z.shape[1]))
+    for a in range(0, len(u), step):
+        out[a:a + step] = _norms(z[u[a:a + step]] - z[v[a:a + step]])
+    return out
 
 
 def _norms(v):

@@ -429,8 +429,13 @@ def _recheck(P, X, i):
     """Float64 distances of the candidates ``i`` ``(n, k)`` (-1 none), re-sorted (ties by
     index); -1 candidates go last at inf."""
     valid = i >= 0
-    diff = P[np.maximum(i, 0)] - X[:, None, :]
-    d = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
+    d = np.empty(i.shape)
+    # in blocks of rows: the differences of all rows at once are (n, k, dim) floats, 14 GB
+    # for the 33 nearest of 1M states in 55 dimensions
+    step = max(1, (1 << 22) // max(1, i.shape[1] * P.shape[1]))
+    for a in range(0, len(i), step):
+        diff = P[np.maximum(i[a:a + step], 0)] - X[a:a + step, None, :]
+        d[a:a + step] = np.sqrt(np.einsum("ijk,ijk->ij", diff, diff))
     d[~valid] = np.inf
     i = np.where(valid, i, -1)
     order = _row_order(d, i)
