@@ -270,11 +270,13 @@ def test_a_puzzle_validation_task_resets_the_env_to_it():
     np.testing.assert_array_equal(M.button_states(PUZZLE, ob[None])[0], task["init_button_states"])
     np.testing.assert_array_equal(M.button_states(PUZZLE, info["goal"][None])[0],
                                   task["goal_button_states"])
-    _, _, _, _, info = env.step(np.zeros(5))
-    assert not info["success"]
+    goal_ob = info["goal"]
+    ob, _, _, _, info = env.step(np.zeros(5))
+    assert not info["success"] and not M.success(PUZZLE, ob[None], goal_ob)[0]
     env.unwrapped._cur_button_states = task["goal_button_states"].copy()  # as if solved
-    _, _, _, _, info = env.step(np.zeros(5))
+    ob, _, _, _, info = env.step(np.zeros(5))
     assert info["success"]  # scored against the task's goal
+    assert M.success(PUZZLE, ob[None], goal_ob)[0]  # and so by the observations
     env.close()
 
 
@@ -285,13 +287,21 @@ def test_a_cube_validation_task_resets_the_env_to_it():
     assert np.abs(start[:2] - task["init_xyzs"][0, :2]).max() <= 0.0101
     goal = info["goal"][19:22] / 10 + CENTER  # the goal observation shows the goal's cube
     assert np.linalg.norm(goal - task["goal_xyzs"][0]) < 0.01
-    _, _, _, _, info = env.step(np.zeros(5))
-    assert not info["success"]
+    goal_ob = info["goal"]
+    ob, _, _, _, info = env.step(np.zeros(5))
+    assert not info["success"] and not M.success(CUBE, ob[None], goal_ob)[0]
     qpos, qvel = u._data.qpos.copy(), np.zeros_like(u._data.qvel)
-    qpos[14:17] = task["goal_xyzs"][0]  # the cube put on its goal
+    qpos[14:17] = task["goal_xyzs"][0] + [0.03, 0, 0]  # the cube put 3 cm off its goal
     u.set_state(qpos, qvel)
-    _, _, _, _, info = env.step(np.zeros(5))
-    assert info["success"]
+    ob, _, _, _, info = env.step(np.zeros(5))
+    assert info["success"] and M.success(CUBE, ob[None], goal_ob)[0]
+    qpos[14:17] = task["goal_xyzs"][0] + [0.05, 0, 0]  # 5 cm off: outside the 4 cm
+    u.set_state(qpos, qvel)
+    ob, _, _, _, info = env.step(np.zeros(5))
+    assert not info["success"] and not M.success(CUBE, ob[None], goal_ob)[0]
+    with pytest.raises(ValueError, match="success is known for the cube and puzzle "
+                                         "environments; got 'scene-v0'"):
+        M.success(SCENE, ob[None], goal_ob)
     env.close()
 
 

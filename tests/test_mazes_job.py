@@ -266,6 +266,11 @@ def test_one_job_serves_a_manipulation_dataset(tmp_path, monkeypatch):
     m = json.loads((tmp_path / "results" / f"{name}.json").read_text())
     assert set(m["full"]) == {"dataset", "goals"}  # the cubes' travel as the truth
     assert set(m["full"]["goals"]) == {"all", "near", "far"}
+    # the goals' landmarks against the success test: 5 evaluation and 20 validation goals
+    marks = m["landmarks"]
+    assert marks["k"] == 5 and set(marks) == {"k", "validation_goals", "exact", "dataset"}
+    assert all(0 <= marks["exact"][f"task{t}"] <= 5 for t in range(1, 6))
+    assert 0 <= marks["exact"]["validation_none"] <= 1
     assert goals.main(args + ["record=1"]) == 0
     rows = rows_of(tmp_path / "results" / "goals.csv")
     # both policies of the job on the exact distance: GoalReacher and the GoalPolicy network

@@ -37,7 +37,7 @@ __all__ = ["ENV_NAMES", "PUZZLE_ENV_NAMES", "DATASET_TYPES", "RECIPES", "NOISE",
            "NOISE_SMOOTHING", "MIN_NORM", "P_RANDOM_ACTION", "collect_dataset", "make_dataset",
            "dataset_name", "recipe", "EPSILON", "N_NEIGHBORS", "STANDARDIZE", "graph_settings",
            "cube_positions", "cube_travel", "object_xy", "button_states", "fewest_presses",
-           "task_infos", "validation_tasks"]
+           "task_infos", "validation_tasks", "success"]
 
 _FAMILY = {"cube-single-v0": "cube", "cube-double-v0": "cube", "cube-triple-v0": "cube",
            "cube-quadruple-v0": "cube", "scene-v0": "scene", "puzzle-3x3-v0": "puzzle",
@@ -418,6 +418,27 @@ def object_xy(env_name):
     if _FAMILY[env_name] == "cube":
         return lambda X: list(np.moveaxis(cube_positions(env_name, X)[:, :, :2], 1, 0))
     return lambda X: (np.asarray(X)[:, _EFFECTOR] / _XYZ_SCALE + _CENTER)[:, :2]
+
+
+def success(env_name, X, goal):
+    """The environment's success test of each row of ``X`` against one goal observation: every
+    cube within 4 cm of its place in the goal (the cube sets), every button as in the goal (the
+    puzzles), as ``CubeEnv`` and ``PuzzleEnv`` score ``info["success"]``.
+
+    Shape:
+        X: (n, d), goal: (d,) -> (n,) bool
+
+    Raises ``ValueError`` for scene (its test reads the drawer's and window's joints, which
+    the observation holds only scaled) and for unknown environments.
+    """
+    env = _check_env_name(env_name)
+    goal = check_states(np.asarray(goal, np.float64).reshape(1, -1), "goal")
+    if _FAMILY[env] == "puzzle":
+        return (button_states(env, X) == button_states(env, goal)).all(axis=1)
+    if _FAMILY[env] == "cube":
+        P, Q = cube_positions(env, X), cube_positions(env, goal)
+        return (np.linalg.norm(P - Q, axis=-1) <= _CUBE).all(axis=1)
+    raise ValueError(f"success is known for the cube and puzzle environments; got {env_name!r}")
 
 
 # --------------------------------------------------------------------------------------------

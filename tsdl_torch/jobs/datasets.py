@@ -393,6 +393,14 @@ def run_dataset(cfg: DatasetJobConfig):
         distances["l2"] = L2Distance()
         sets = pair_sets(cfg, tr)
         m["full"], m["full_seconds"] = compare(cfg, sets, distances, stage, "")
+        with stage("landmarks"):
+            marks = family(cfg).landmarks(cfg, tr, distances)
+        if marks is not None:
+            m["landmarks"] = marks
+            print(f"landmarks passing the goal's success test, of {marks['k']}: " + "; ".join(
+                f"{k}: " + " ".join(str(v[f'task{t}']) for t in range(1, 6))
+                + f", validation median {v['validation_median']:g}"
+                for k, v in marks.items() if isinstance(v, dict)), flush=True)
         if cfg.subsample:
             sub = subsample(tr, cfg.subsample, cfg.seed)
             folder = run.dir / "subsample"

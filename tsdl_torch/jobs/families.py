@@ -99,6 +99,10 @@ class Family:
     def goal_check(self, env):
         return None
 
+    def landmarks(self, cfg, tr, distances):
+        """What the goals' landmarks mean (issue 33, item 5), or None where a goal is a place."""
+        return None
+
     def trajectory_figure(self, cfg, records):
         raise NotImplementedError
 
@@ -238,6 +242,39 @@ class Manipulation(Family):
         else:
             return None
         return truth, dict(all=np.ones_like(near), near=near, far=~near)
+
+    def landmarks(self, cfg, tr, distances):
+        """For each evaluation task's goal and 20 validation goals: how
+        many of the states that stand for the goal pass its success test. ``exact``: the
+        graph's ``k_landmark`` landmarks (the nearest nodes in its units); ``neural``: the
+        ``k_landmark`` dataset states the network puts nearest to the goal (of at most 200,000
+        drawn); ``dataset``: all dataset states. None for scene (no success test here)."""
+        from .. import manipulation
+        if manipulation._FAMILY[cfg.env] == "scene":
+            return None
+        tasks = {f"task{i + 1}": t for i, t in enumerate(manipulation.task_infos(cfg.env))}
+        val = self.validation_tasks(cfg.env, 20, cfg.pair_seed)
+        goals = _goal_observations(cfg.env, list(tasks.values()) + val, cfg.pair_seed)
+        obs = tr.observations
+        rng = np.random.default_rng(cfg.pair_seed)
+        pool = obs if len(obs) <= 200_000 else obs[rng.choice(len(obs), 200_000, replace=False)]
+        counts = {}
+        gd = distances["exact"]
+        _, nodes = gd.search_.query(goals / gd.graph.scale_, k=gd.k_landmark)
+        counts["exact"] = [int(manipulation.success(cfg.env, gd.graph.states_[i], g).sum())
+                           for g, i in zip(goals, nodes)]
+        if "neural" in distances:
+            D = distances["neural"].pairwise(pool, goals)
+            near = np.argsort(D, axis=0)[:gd.k_landmark].T
+            counts["neural"] = [int(manipulation.success(cfg.env, pool[i], g).sum())
+                                for g, i in zip(goals, near)]
+        counts["dataset"] = [int(manipulation.success(cfg.env, obs, g).sum()) for g in goals]
+        out = {"k": gd.k_landmark, "validation_goals": len(val)}
+        for name, c in counts.items():
+            out[name] = {**dict(zip(tasks, c[:5])),
+                         "validation_median": float(np.median(c[5:])),
+                         "validation_none": float(np.mean(np.array(c[5:]) == 0))}
+        return out
 
     def trajectory_figure(self, cfg, records):
         """The objects' paths over the table, seen from above: the cubes' (cube sets) or the
