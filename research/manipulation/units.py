@@ -52,6 +52,12 @@ def scale_of(tr, kind):
     std = np.where(std > 0, std, 1.0)
     if kind == "std":
         return std
+    if kind.startswith("cap"):  # transition units, no feature above R times its std's weight
+        change = np.abs(tr.next_observations - tr.observations).mean(0)
+        return np.maximum(change, std / float(kind[3:]))
+    if kind == "geo":  # halfway (geometrically) between std and transition units
+        change = np.abs(tr.next_observations - tr.observations).mean(0)
+        return np.sqrt(std * np.where(change > 0, change, std))
     change = np.abs(tr.next_observations - tr.observations).mean(0)
     return np.where(change > 0, change, std)
 
@@ -63,6 +69,8 @@ def main():
     p.add_argument("--scales", nargs="+", default=["std", "transitions"])
     p.add_argument("--neighbors", type=int, default=8)
     p.add_argument("--eps", type=float, default=0.5, help="epsilon in median steps")
+    p.add_argument("--reweigh", default=None,
+                   help="re-weigh the epsilon / k-nearest edges proportionally in these units")
     p.add_argument("--caps", type=float, nargs="+", default=[0],
                    help="drop epsilon/k-nearest edges longer than this many median steps (0: keep)")
     a = p.parse_args()
@@ -87,10 +95,30 @@ def main():
                            episodes=tr.episodes)
         g0 = T.TSDLGraph.build(ts, a.eps * step, n_neighbors=a.neighbors or None)
         build = time.perf_counter() - t0
+        if a.reweigh:
+            g0 = reweighed(g0, s, scale_of(tr, a.reweigh))
         for cap in a.caps:
             g = g0 if not cap else capped(g0, cap * step)
             gd = T.GraphDistance(g)
             report(a, kind, cap, step, g, gd, build, sets, true, s, tr, G)
+
+
+def reweighed(g, s, s2):
+    """The graph (built on states / s) with its epsilon / k-nearest edges weighed
+    proportionally in the units s2: d(u, v) / (the longest transition leaving u), there."""
+    import scipy.sparse as sp
+    A = g.adjacency_.tocoo()
+    X = g.states_ * s / s2
+    trans = set(zip(g.sample_nodes_.tolist(), g.next_nodes_.tolist()))
+    is_t = np.array([(u, v) in trans for u, v in zip(A.row.tolist(), A.col.tolist())])
+    longest = np.zeros(g.n_nodes)
+    step = np.linalg.norm(X[g.sample_nodes_] - X[g.next_nodes_], axis=1)
+    np.maximum.at(longest, g.sample_nodes_, step)
+    w = np.where(is_t, A.data, np.linalg.norm(X[A.row] - X[A.col], axis=1)
+                 / np.maximum(longest[A.row], 1e-12))
+    B = sp.csr_matrix((w, (A.row, A.col)), shape=A.shape)
+    return T.TSDLGraph(g.states_, B, g.scale_, g.sample_nodes_, g.next_nodes_, g.observed_states_,
+                       g.observed_nodes_, dict(g.params))
 
 
 def capped(g, length):
