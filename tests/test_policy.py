@@ -140,6 +140,28 @@ def test_the_neural_distance_is_called_directly_and_logged(tmp_path):
     assert pol.search_seconds_ > 0
 
 
+def test_ddpgbc_learns_a_critic_and_climbs_it():
+    # L2 as the distance: the critic learns -(1 + |s + 0.5 a - g|) from random moves, and the
+    # policy's mode climbs it toward the goal in full steps; the cloning term pulls it back
+    # toward the data's actions (uniform, mean 0), so a heavy bc_weight takes short steps
+    tr = plane_moves()
+    rng = np.random.default_rng(2)
+    S, G = rng.uniform(1, 9, (50, 2)), rng.uniform(1, 9, (50, 2))
+    far = np.linalg.norm(G - S, axis=1) > 3
+    norms = {}
+    for bc in (0.03, 1.0):
+        pol = GoalPolicy(**{**FAST, "steps": 800}, extraction="ddpgbc", bc_weight=bc,
+                         p_future=0.0, p_random=1.0).fit(T.L2Distance(), tr)
+        A = pol.act(S, G)
+        cos = (A * (G - S)).sum(1) / np.linalg.norm(A, axis=1) / np.linalg.norm(G - S, axis=1)
+        assert np.median(cos) > 0.8
+        norms[bc] = np.median(np.linalg.norm(A[far], axis=1))
+    assert pol.critic_ is not None and "extraction='ddpgbc'" in repr(pol)
+    assert norms[0.03] > 0.8 and norms[1.0] < 0.3 * norms[0.03]
+    with pytest.raises(ValueError, match="extraction='ddpgbc' needs continuous actions"):
+        GoalPolicy(**FAST, extraction="ddpgbc").fit(T.L2Distance(), line_episodes(5, 10))
+
+
 def test_save_and_load_give_identical_actions(tmp_path):
     tr = line_episodes(10, 20)
     gd = T.GraphDistance(T.TSDLGraph.build(tr, 0.5))
@@ -147,6 +169,8 @@ def test_save_and_load_give_identical_actions(tmp_path):
     S, G = rng.uniform(0, 19, (30, 1)), rng.uniform(0, 19, (30, 1))
     for pol, data in ((GoalPolicy(**{**FAST, "steps": 50}).fit(gd, tr), (S, G)),
                       (GoalPolicy(**{**FAST, "steps": 50}, fourier=4).fit(
+                          T.L2Distance(), plane_moves(300)), (np.c_[S, G], np.c_[G, S])),
+                      (GoalPolicy(**{**FAST, "steps": 50}, extraction="ddpgbc").fit(
                           T.L2Distance(), plane_moves(300)), (np.c_[S, G], np.c_[G, S]))):
         pol.save(tmp_path / "p.pt")
         back = T.load(tmp_path / "p.pt")
@@ -172,6 +196,8 @@ def test_settings_are_checked_and_shown():
                     (dict(discount=1.0), "discount must be < 1; got 1.0"),
                     (dict(action_head="beta"), "action_head must be one of"),
                     (dict(targets="cache"), "targets must be one of"),
+                    (dict(extraction="iql"), "extraction must be one of"),
+                    (dict(bc_weight=-1.0), "bc_weight must be >= 0; got -1.0"),
                     (dict(time_limit=-1), "time_limit must be > 0; got -1"),
                     (dict(device=3), "device must be a torch device name")):
         with pytest.raises(ValueError, match=msg):

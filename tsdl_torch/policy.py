@@ -5,8 +5,10 @@ fits a network pi(a | s, g) to the dataset's actions by advantage-weighted regre
 OGBench's GCIVL, GCIQL and HIQL actors): each sample (s_t, a_t) with a goal g is weighted by
 ``exp(A / (temperature * h))``, clipped at ``max_weight``, where ``A = d(s_t, g) - h -
 d(s_{t+h}, g)`` is what the sample's own episode gains toward g over its next ``h`` steps
-(``h = lookahead``; 1 gives ``d(s, g) - 1 - d(s', g)``). At test time it needs the network
-alone: no distance, no dataset.
+(``h = lookahead``; 1 gives ``d(s, g) - 1 - d(s', g)``); or, with ``extraction="ddpgbc"``,
+by a critic regressed on the distance's values and climbed with behaviour cloning (DDPG+BC,
+as OGBench's GCIQL and QRL actors). At test time it needs the network alone: no distance, no
+dataset.
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from .distances import L2Distance, check_distance_and_batch
 _PARAMS_VERSION = 1
 _HEADS = ("tanh_gaussian", "deterministic")
 _TARGETS = ("auto", "pool", "direct")
+_EXTRACTIONS = ("awr", "ddpgbc")
 _EPS = 1e-4  # dataset actions at the bounds, pulled inside for atanh
 
 
@@ -74,6 +77,16 @@ class GoalPolicy(nn.Module):
         For continuous actions: the log-likelihood of the atanh of the action under a
         Gaussian (its Jacobian term does not depend on the network and is left out), or the
         squared error of the tanh output. Ignored for discrete actions.
+    extraction : {"awr", "ddpgbc"}
+        How the policy is drawn from the distance. "awr": advantage-weighted regression
+        (above). "ddpgbc" (continuous actions; OGBench's GCIQL and QRL actors): a critic
+        network Q(s, a, g) regresses the distance's value of each sample's action,
+        ``-(h + d(s_{t+h}, g))``, and the policy's mode maximises it, normalised by its mean
+        magnitude, plus ``bc_weight`` times the squared distance to the dataset action (in the
+        [-1, 1] units). It can pick actions no single sample took, where AWR re-weighs the
+        data's.
+    bc_weight : float >= 0
+        The behaviour-cloning weight of "ddpgbc" (OGBench's alpha).
     temperature : float > 0
         AWR temperature, in transitions per look-ahead step: the weight is
         ``exp(A / (temperature * h))``. 0.1 is GCIVL's alpha = 10 in these units; it beat 0.3
@@ -139,7 +152,8 @@ class GoalPolicy(nn.Module):
     """
 
     def __init__(self, hidden=256, n_layers=2, fourier=0, fourier_scale=1.0,
-                 action_head="tanh_gaussian", temperature=0.1, max_weight=100.0, lookahead=1,
+                 action_head="tanh_gaussian", extraction="awr", bc_weight=1.0,
+                 temperature=0.1, max_weight=100.0, lookahead=1,
                  p_future=0.7, p_random=0.3, p_self=0.0, discount=0.99, targets="auto",
                  pool_size=128, refresh_every=50, refresh_count=8, refresh_share=0.25,
                  batch_size=256, lr=1e-3, steps=200_000, time_limit=600.0, log_every=100,
@@ -152,6 +166,8 @@ class GoalPolicy(nn.Module):
                  fourier_scale=float(check_scalar(fourier_scale, "fourier_scale", R, low=0,
                                                   low_inclusive=False)),
                  action_head=check_choice(action_head, "action_head", _HEADS),
+                 extraction=check_choice(extraction, "extraction", _EXTRACTIONS),
+                 bc_weight=float(check_scalar(bc_weight, "bc_weight", R, low=0)),
                  temperature=float(check_scalar(temperature, "temperature", R, low=0,
                                                 low_inclusive=False)),
                  max_weight=float(check_scalar(max_weight, "max_weight", R, low=0,
@@ -212,17 +228,28 @@ class GoalPolicy(nn.Module):
                 width = s["hidden"]
             layers.append(nn.Linear(width, action_dim))
             self.net_ = nn.Sequential(*layers)
+            self.critic_ = None
+            if s["extraction"] == "ddpgbc":
+                layers, width = [], 2 * state_dim + 2 * s["fourier"] + action_dim
+                for _ in range(s["n_layers"]):
+                    layers += [nn.Linear(width, s["hidden"]), nn.GELU()]
+                    width = s["hidden"]
+                layers.append(nn.Linear(width, 1))
+                self.critic_ = nn.Sequential(*layers)
         self.log_std_ = nn.Parameter(torch.zeros(0 if discrete else action_dim))
         return self.to(s["device"])
 
-    def forward(self, s, g):
+    def _inputs(self, s, g):
         s, g = torch.broadcast_tensors(s, g)
         x = torch.cat([(s - self.state_mean_) / self.state_std_,
                        (g - self.state_mean_) / self.state_std_], dim=-1)
         if len(self.frequencies_):
             phase = 2 * np.pi * x @ self.frequencies_.T
             x = torch.cat([x, torch.sin(phase), torch.cos(phase)], dim=-1)
-        return self.net_(x)
+        return x
+
+    def forward(self, s, g):
+        return self.net_(self._inputs(s, g))
 
     def _nll(self, out, a):
         """Per-row negative log-likelihood (or squared error) of dataset actions ``a``
@@ -268,6 +295,9 @@ class GoalPolicy(nn.Module):
         if distance.dim is not None and distance.dim != tr.state_dim:
             raise ValueError(f"distance measures states of {distance.dim} features, but the "
                              f"transitions have state_dim={tr.state_dim}")
+        if s["extraction"] == "ddpgbc" and tr.discrete:
+            raise ValueError("extraction='ddpgbc' needs continuous actions; got discrete ones "
+                             "(use extraction='awr')")
         t_start = time.perf_counter()
         targets = s["targets"]
         if targets == "auto":
@@ -297,15 +327,19 @@ class GoalPolicy(nn.Module):
         from tqdm.auto import tqdm
         bar = tqdm(total=s["steps"], desc="GoalPolicy", disable=not progress, leave=False)
         self.history_, self.steps_, stats = [], 0, []
+        self._q_scale = None
         limit = s["time_limit"]
         self.train()
         try:
             for step in range(1, s["steps"] + 1):
                 data.maybe_refresh(step, time.perf_counter() - t_start)
-                rows, S, G, adv, h = data.batch()
+                rows, S, G, adv, h, d_next = data.batch()
                 w = torch.exp(adv / (s["temperature"] * h)).clamp(max=s["max_weight"])
                 w = torch.nan_to_num(w, nan=0.0)
-                loss = (w * self._nll(self.forward(S, G), actions[rows])).mean()
+                if self.critic_ is None:
+                    loss = (w * self._nll(self.forward(S, G), actions[rows])).mean()
+                else:
+                    loss = self._ddpgbc_loss(S, G, actions[rows], -(h + d_next))
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()
@@ -339,6 +373,28 @@ class GoalPolicy(nn.Module):
         self.search_seconds_ = data.search_seconds
         self.fit_seconds_ = time.perf_counter() - t_start
         return self
+
+    def _ddpgbc_loss(self, S, G, a, q_target):
+        """The critic's regression on the dataset actions' values (finite ones), plus the
+        policy's: its mode's critic value, normalised, and the behaviour-cloning term."""
+        x = self._inputs(S, G)
+        ok = torch.isfinite(q_target)
+        if self._q_scale is None and ok.any():  # the critic learns values in this unit
+            self._q_scale = float(q_target[ok].abs().median().clamp(min=1.0))
+        # unreachable goals (inf) leave the regression; zeros in their place keep inf * 0 out
+        # of the gradient
+        q_target = torch.where(ok, q_target, 0.0) / (self._q_scale or 1.0)
+        q_data = self.critic_(torch.cat([x, a], -1)).squeeze(-1)
+        critic = (((q_data - q_target) ** 2) * ok).sum() / ok.sum().clamp(min=1)
+        pi = torch.tanh(self.net_(x))
+        for p in self.critic_.parameters():  # the policy's gradient leaves the critic alone
+            p.requires_grad_(False)
+        q_pi = self.critic_(torch.cat([x, pi], -1)).squeeze(-1)
+        for p in self.critic_.parameters():
+            p.requires_grad_(True)
+        actor = -q_pi.mean() / q_pi.abs().mean().detach().clamp(min=1e-6)
+        bc = ((pi - a) ** 2).sum(-1).mean()
+        return critic + actor + self.settings["bc_weight"] * bc
 
     def _validate(self, env_name, tasks):
         from .goals import evaluate_goals
@@ -499,7 +555,8 @@ class _Samples:
         self.search_seconds += time.perf_counter() - t0
 
     def batch(self):
-        """``(rows, states, goals, advantages, h)``: tensors on the fit's device."""
+        """``(rows, states, goals, advantages, h, d(s_{t+h}, g))``: tensors on the fit's
+        device."""
         s, rng, B = self.s, self.rng, self.s["batch_size"]
         kind = rng.choice(3, B, p=[s["p_future"], s["p_random"], s["p_self"]])
         offset = rng.geometric(1 - s["discount"], B)
@@ -526,7 +583,7 @@ class _Samples:
         ht = torch.as_tensor(h, dtype=torch.float32, device=dev)
         adv = D[0] - ht - D[1]
         return (torch.as_tensor(rows, device=dev), self.states[here], self.states[goal], adv,
-                ht)
+                ht, D[1])
 
     @contextlib.contextmanager
     def _keep_threads(self):
