@@ -86,7 +86,9 @@ class GoalPolicy(nn.Module):
         [-1, 1] units). It can pick actions no single sample took, where AWR re-weighs the
         data's.
     bc_weight : float >= 0
-        The behaviour-cloning weight of "ddpgbc" (OGBench's alpha).
+        The behaviour-cloning weight of "ddpgbc" (OGBench's alpha, in these units). On random
+        plane moves 0.03-0.3 let the critic lead and keep the direction; 1.0 mostly clones the
+        data, 10 loses the direction.
     temperature : float > 0
         AWR temperature, in transitions per look-ahead step: the weight is
         ``exp(A / (temperature * h))``. 0.1 is GCIVL's alpha = 10 in these units; it beat 0.3
@@ -152,7 +154,7 @@ class GoalPolicy(nn.Module):
     """
 
     def __init__(self, hidden=256, n_layers=2, fourier=0, fourier_scale=1.0,
-                 action_head="tanh_gaussian", extraction="awr", bc_weight=1.0,
+                 action_head="tanh_gaussian", extraction="awr", bc_weight=0.1,
                  temperature=0.1, max_weight=100.0, lookahead=1,
                  p_future=0.7, p_random=0.3, p_self=0.0, discount=0.99, targets="auto",
                  pool_size=128, refresh_every=50, refresh_count=8, refresh_share=0.25,
