@@ -283,3 +283,23 @@ def test_one_job_serves_a_manipulation_dataset(tmp_path, monkeypatch):
                                          r"for cube-single-v0; got 'navigate'"):
         job.main(tiny(tmp_path, env="cube-single-v0", dataset_type="navigate"))
     assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == before  # nothing written
+
+
+def test_shipped_manipulation_configs_are_the_configs_own_runs():
+    # a run from configs/<set>_play.yaml writes into results/manipulation (no variant), with
+    # the environment's recommended graph
+    from pathlib import Path
+
+    from tsdl_torch import manipulation
+    from tsdl_torch.config import parse_args
+    from tsdl_torch.jobs.config import DatasetJobConfig, GoalJobConfig
+    from tsdl_torch.jobs.datasets import graph_settings, results_dir, results_root
+    paths = sorted((Path(__file__).parents[1] / "configs").glob("*_play.yaml"))
+    assert len(paths) == 5
+    for path in paths:
+        for cls in (DatasetJobConfig, GoalJobConfig):
+            cfg = parse_args(cls, ["--config", str(path), "threads=1", "seed=2"])
+            assert cfg.env in manipulation.ENV_NAMES and cfg.dataset_type == "play"
+            assert results_dir(cfg, "runs/x") == results_root(cfg) == Path("results/manipulation")
+        want = manipulation.graph_settings(cfg.env)
+        assert graph_settings(cfg) == {**want, "n_neighbors": want["n_neighbors"] or None}
