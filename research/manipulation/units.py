@@ -52,6 +52,8 @@ def scale_of(tr, kind):
     std = np.where(std > 0, std, 1.0)
     if kind == "std":
         return std
+    if kind == "raw":
+        return np.ones_like(std)
     if kind.startswith("cap"):  # transition units, no feature above R times its std's weight
         change = np.abs(tr.next_observations - tr.observations).mean(0)
         return np.maximum(change, std / float(kind[3:]))
