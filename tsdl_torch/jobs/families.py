@@ -265,7 +265,9 @@ class Manipulation(Family):
                            for g, i in zip(goals, nodes)]
         if "neural" in distances:
             D = distances["neural"].pairwise(pool, goals)
-            near = np.argsort(D, axis=0)[:gd.k_landmark].T
+            # the k nearest of each column, unordered: a partition, not a sort of 200k rows
+            near = np.argpartition(D, min(gd.k_landmark, len(pool)) - 1, axis=0)[
+                :gd.k_landmark].T
             counts["neural"] = [int(manipulation.success(cfg.env, pool[i], g).sum())
                                 for g, i in zip(goals, near)]
         counts["dataset"] = [int(manipulation.success(cfg.env, obs, g).sum()) for g in goals]
