@@ -25,8 +25,6 @@ by 1, and pairs 0 presses apart (the same buttons) are left out by ``agreement``
 """
 import argparse
 import os
-import resource
-import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -35,7 +33,7 @@ import numpy as np  # noqa: E402
 
 import tsdl_torch as T  # noqa: E402
 from tsdl_torch import manipulation  # noqa: E402
-from tsdl_torch.jobs.datasets import agreement  # noqa: E402
+from maze_epsilon import sweep  # noqa: E402  (bench/ is the script's folder)
 
 
 def truth(env, X, Y):
@@ -71,27 +69,7 @@ def main():
     true = {k: truth(a.env, *v) for k, v in sets.items()}
     print(f"{path.name}: {len(tr)} transitions, {tr.state_dim} dims; {a.sources} x {a.targets} "
           f"pairs a set; standardize={standardize!r}; {a.threads} thread(s)")
-    print(f"{'epsilon':>8} {'k':>3} {'edges/node':>10} {'build s':>8} {'peak GB':>8} "
-          f"{'capped':>7} {'search s':>9}  "
-          + "  ".join(f"{k + ': spearman / scale / error / unreachable':>44}" for k in sets))
-    for k, eps in sorted((k, e) for e in a.epsilons for k in a.neighbors):
-        t0 = time.perf_counter()
-        g = T.TSDLGraph.build(tr, eps, standardize=standardize, n_neighbors=k or None)
-        build = time.perf_counter() - t0
-        gd = T.GraphDistance(g)
-        cells, search = [], 0.0
-        for name, (A, B) in sets.items():
-            t0 = time.perf_counter()
-            D = gd.pairwise(A, B)
-            search += time.perf_counter() - t0
-            r = agreement(D, true[name])
-            cells.append(f"{r['spearman']:.4f} / {r['scale']:.3g} / {r['median_rel_error']:.4f}"
-                         f" / {r['unreachable']:.4f}")
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-        print(f"{eps:>8} {k:>3} {g.n_edges / g.n_nodes:>10.1f} {build:>8.1f} {peak:>8.2f} "
-              f"{g.neighbors_['capped_share']:>7.4f} {search:>9.1f}  "
-              + "  ".join(f"{c:>44}" for c in cells), flush=True)
-        del g, gd
+    sweep(tr, a.epsilons, a.neighbors, sets, true, capped=True, standardize=standardize)
 
 
 if __name__ == "__main__":

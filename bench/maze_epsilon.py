@@ -26,6 +26,35 @@ from tsdl_torch import mazes
 from tsdl_torch.jobs.datasets import agreement
 
 
+def sweep(tr, epsilons, neighbors, sets, truth, capped=False, **build):
+    """Print a header and one row per (n_neighbors, epsilon), ascending (the peak memory
+    printed is the process's so far): the graph's edges a node, build seconds, peak memory,
+    (``capped``: the share of balls HNSW's cap may have cut), search seconds, and each pair
+    set's agreement with ``truth`` (Spearman / scale / median relative error / unreachable).
+    ``build``: more keywords of ``TSDLGraph.build``. bench/manipulation_epsilon.py uses it too."""
+    print(f"{'epsilon':>8} {'k':>3} {'edges/node':>10} {'build s':>8} {'peak GB':>8} "
+          + (f"{'capped':>7} " if capped else "") + f"{'search s':>9}  "
+          + "  ".join(f"{k + ': spearman / scale / error / unreachable':>44}" for k in sets))
+    for k, eps in sorted((k, e) for e in epsilons for k in neighbors):
+        t0 = time.perf_counter()
+        g = T.TSDLGraph.build(tr, eps, n_neighbors=k or None, **build)
+        seconds = time.perf_counter() - t0
+        gd = T.GraphDistance(g)
+        cells, search = [], 0.0
+        for name, (X, Y) in sets.items():
+            t0 = time.perf_counter()
+            D = gd.pairwise(X, Y)
+            search += time.perf_counter() - t0
+            r = agreement(D, truth[name])
+            cells.append(f"{r['spearman']:.4f} / {r['scale']:.3g} / {r['median_rel_error']:.4f}"
+                         f" / {r['unreachable']:.4f}")
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+        cap = f"{g.neighbors_['capped_share']:>7.4f} " if capped else ""
+        print(f"{eps:>8} {k:>3} {g.n_edges / g.n_nodes:>10.1f} {seconds:>8.1f} {peak:>8.2f} "
+              f"{cap}{search:>9.1f}  " + "  ".join(f"{c:>44}" for c in cells), flush=True)
+        del g, gd
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     p.add_argument("--env", default="pointmaze-medium-v0", choices=mazes.ENV_NAMES)
@@ -56,26 +85,7 @@ def main():
     truth = {k: mazes.shortest_steps(a.env, *v) for k, v in sets.items()}
     print(f"{path.name}: {len(tr)} transitions; {a.sources} x {a.targets} pairs a set, "
           f"{a.threads} threads")
-    print(f"{'epsilon':>8} {'k':>3} {'edges/node':>10} {'build s':>8} {'peak GB':>8} {'search s':>9}  "
-          + "  ".join(f"{k + ': spearman / scale / error / unreachable':>44}" for k in sets))
-    # ascending: the peak memory printed is the process's so far
-    for k, eps in sorted((k, e) for e in a.epsilons for k in a.neighbors):
-        t0 = time.perf_counter()
-        g = T.TSDLGraph.build(tr, eps, n_neighbors=k or None)
-        build = time.perf_counter() - t0
-        gd = T.GraphDistance(g)
-        cells, search = [], 0.0
-        for name, (X, Y) in sets.items():
-            t0 = time.perf_counter()
-            D = gd.pairwise(X, Y)
-            search += time.perf_counter() - t0
-            r = agreement(D, truth[name])
-            cells.append(f"{r['spearman']:.4f} / {r['scale']:.3f} / {r['median_rel_error']:.4f}"
-                         f" / {r['unreachable']:.4f}")
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
-        print(f"{eps:>8} {k:>3} {g.n_edges / g.n_nodes:>10.1f} {build:>8.1f} {peak:>8.2f} "
-              f"{search:>9.1f}  " + "  ".join(f"{c:>44}" for c in cells), flush=True)
-        del g, gd
+    sweep(tr, a.epsilons, a.neighbors, sets, truth)
 
 
 if __name__ == "__main__":
