@@ -130,7 +130,35 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     report = (tmp_path / "results" / "goals.md").read_text()
     line = next(x for x in report.splitlines() if x.startswith(f"| {name} | exact | reacher"))
     assert line.count("(2) |") == 2 and "| 82 |" in line  # two goal seeds of each split
-    assert f"| {name} | neural | network (256x2" in report
+    main, other = report.split("## Other settings")
+    assert f"| {name} | neural | network |" in main  # the default, its steps a column
+    assert f"| {name} | exact | reacher |" in main
+
+
+def test_the_goal_report_keeps_only_the_defaults_in_its_main_table(tmp_path):
+    from tsdl_torch.jobs.goals import _CSV, append_rows, default_settings, write_report
+    d = default_settings()
+    base = dict(dataset="pointmaze-medium-navigate-v0", distance="exact", n_tasks=5,
+                episodes_per_task=50, goal_seed=0, detail="100 80 60 40 20",
+                steps_to_success=10, ms_per_step=1.0, seconds=1, goal_seconds=0,
+                tasks="evaluation")
+    rows = [dict(base, seed=0, policy="reacher", settings=d["reacher"], success=0.6),
+            dict(base, seed=1, policy="reacher", settings=d["reacher"], success=0.8),
+            dict(base, seed=0, policy="reacher", settings="k16 kmax1024 h50 esc-",
+                 success=0.1),
+            dict(base, seed=0, policy="network", settings=d["network"] + " steps123",
+                 success=0.5),
+            dict(base, seed=1, policy="network", settings=d["network"] + " steps456",
+                 success=0.7)]
+    assert set(rows[0]) | {"seed", "policy", "settings", "success"} >= set(_CSV)
+    append_rows(tmp_path / "goals.csv", rows)
+    main, other = write_report(tmp_path).read_text().split("## Other settings")
+    lines = [x for x in main.splitlines() if x.startswith("| pointmaze")]
+    assert len(lines) == 2  # one row per policy: its seeds averaged, the steps listed
+    assert "| reacher | | 70.0 (2) |" in lines[1].replace("|  |", "| |")
+    assert "| network | | 60.0 (2) |" in lines[0].replace("|  |", "| |")
+    assert "123, 456" in lines[0]
+    assert "reacher (k16 kmax1024 h50 esc-)" in other and "h50" not in main
 
 
 def test_a_variant_of_the_config_never_replaces_its_figures(tmp_path, monkeypatch):
