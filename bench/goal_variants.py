@@ -24,6 +24,7 @@ from the CSV.
 """
 import argparse
 import csv
+import inspect
 import time
 from pathlib import Path
 
@@ -41,7 +42,7 @@ KEY = ("dataset", "seed", "distance", "variant", "tasks", "n_tasks", "task_seed"
        "goal_seed")
 COLUMNS = KEY + ("success", "detail", "steps_to_success", "ms_per_step", "seconds")
 #: (parameter, its "off" value) of each heuristic, as the ablation turns it off
-KNOBS = {"horizon": 1, "k_max": None, "escape_radius": None}
+KNOBS = {"horizon": 1, "k_max": None, "escape_radius": None, "follow": False}
 
 
 def _yaml(value):
@@ -142,7 +143,7 @@ def main():
         print(report(path))
         return
     if a.variants:  # argparse hands overrides written after --variants to --variants
-        known = set(KNOBS) | {"k", "scale", "cache"}
+        known = set(inspect.signature(T.GoalReacher).parameters) - {"distance", "transitions"}
         a.overrides += [v for v in a.variants if "=" in v and v.split("=")[0] not in known]
         a.variants = [v for v in a.variants if v not in a.overrides]
     cfg = load_config(GoalJobConfig, a.config, a.overrides)

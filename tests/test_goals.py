@@ -8,9 +8,9 @@ from tsdl_torch import mazes
 from tsdl_torch.goals import GoalReacher, evaluate_goals
 from conftest import make_batch
 
-#: one-step look-ahead, no widening, no escapes, raw states: the baseline rule whose mechanisms
-#: the tests below switch on one at a time
-BASE = dict(horizon=1, k_max=None, scale=None, escape_radius=None)
+#: one-step look-ahead, no widening, no escapes, no path following, raw states: the baseline
+#: rule whose mechanisms the tests below switch on one at a time
+BASE = dict(horizon=1, k_max=None, scale=None, escape_radius=None, follow=False)
 
 
 def reacher(distance, tr, **changes):
@@ -212,9 +212,9 @@ def test_the_defaults_are_one_policy_for_every_distance():
     dists = (T.GraphDistance(T.TSDLGraph.build(tr, 0.5)), T.L2Distance(),
              T.QuasimetricDistance(1, latent_dim=8, hidden=8),
              T.WaypointDistance(T.L2Distance(), tr.observations[::2], k=2))
-    settings = {(p.k, p.horizon, p.k_max, p.scale, p.escape_radius, p._escape_h)
+    settings = {(p.k, p.horizon, p.k_max, p.scale, p.escape_radius, p._escape_h, p.follow)
                 for p in (GoalReacher(d, tr) for d in dists)}
-    assert settings == {(16, 20, 1024, "transitions", 5.0, (40, 80, 160))}
+    assert settings == {(16, 20, 1024, "transitions", 5.0, (40, 80, 160), True)}
     pol = GoalReacher(dists[0], tr, horizon=3, k_max=None, escape_radius=None)
     assert (pol.horizon, pol.k_max, pol._escape_h) == (3, 16, (6, 12, 24))
     assert "horizon=3" in repr(pol) and "k_max" not in repr(pol)
@@ -289,6 +289,40 @@ def test_escapes_follow_an_episode_out_of_a_trap():
     for _ in range(150):
         X = np.clip(X + np.array([0.0, 0.5, -0.5])[both.act(X, [10.0])][:, None], -10, 10)
     assert (X[:, 0] == 10).all()
+
+
+def offset_world(n_scattered=600, seed=0):
+    """A plane, moves x -> x + a: one episode of 30 steps along y = 1 (a = (1, 0)), and
+    single moves (1, u), u ~ U(-0.5, 0.5), from states scattered over [0, 30] x [-1, 2]."""
+    rng = np.random.default_rng(seed)
+    path = np.c_[np.arange(30.0), np.ones(30)]
+    scattered = np.c_[rng.uniform(0, 30, n_scattered), rng.uniform(-1, 2, n_scattered)]
+    act = np.r_[np.tile([1.0, 0.0], (30, 1)),
+                np.c_[np.ones(n_scattered), rng.uniform(-0.5, 0.5, n_scattered)]]
+    obs = np.r_[path, scattered]
+    n = len(obs)
+    return T.Transitions(obs, act, np.zeros(n), obs + act, np.zeros(n, bool),
+                         np.zeros(n, bool), episodes=np.r_[np.zeros(30, int),
+                                                           1 + np.arange(n_scattered)])
+
+
+def test_following_a_path_steers_onto_it_where_copying_keeps_the_offset():
+    # the agent starts 1 below the one episode that runs to the goal: copying that episode's
+    # action (1, 0) each step moves parallel to it; following it steers onto it, each step
+    # taking the candidate's move that lands nearest the path a few rows ahead
+    tr, goal = offset_world(), np.array([29.0, 1.0])
+    ys = {}
+    for follow in (False, True):
+        pol = reacher(T.L2Distance(), tr, k=16, k_max=64, horizon=10, follow=follow)
+        x = np.array([0.0, 0.0])
+        for _ in range(12):
+            x = x + pol.act(x, goal)
+        ys[follow] = x[1]
+        if follow:
+            assert list(pol._paths) == [0] and pol.reset()._paths == {}
+    assert abs(ys[False] - 1.0) > 0.3 and abs(ys[True] - 1.0) < 0.1
+    with pytest.raises(ValueError, match="follow must be True or False; got 1"):
+        reacher(T.L2Distance(), tr, follow=1)
 
 
 def test_the_search_runs_in_transition_units_so_rare_features_weigh_more():
@@ -374,13 +408,18 @@ def test_files_of_earlier_parameter_versions_load_with_a_warning(tmp_path):
         np.testing.assert_array_equal(back.act(X, [7.0]), pol.act(X, [7.0]))
     # version 3 had no escapes: its files act as they did, without them
     v3 = dict(data, params_version=3, params={n: v for n, v in data["params"].items()
-                                              if n not in escapes})
+                                              if n not in escapes and n != "follow"})
     torch.save(v3, tmp_path / "v3.pt")
     assert T.load(tmp_path / "v3.pt").escape_radius is None
+    # version 4 did not follow paths: its files act as they did
+    v4 = dict(data, params_version=4, params={n: v for n, v in data["params"].items()
+                                              if n != "follow"})
+    torch.save(v4, tmp_path / "v4.pt")
+    assert T.load(tmp_path / "v4.pt").follow is False
     for bad, match in ((dict(data, params_version=99), "version 99: this tsdl_torch reads "
-                                                       "versions 1 to 4"),
+                                                       "versions 1 to 5"),
                        (dict(data, params=dict(data["params"], knob=3)),
-                        r"version 4 holds parameters \['knob'\] that no version had")):
+                        r"version 5 holds parameters \['knob'\] that no version had")):
         torch.save(bad, tmp_path / "bad.pt")
         with pytest.raises(ValueError, match=match):
             T.load(tmp_path / "bad.pt")

@@ -92,7 +92,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
         for t, n in (("validation", "4"), ("evaluation", "5"))]
     assert all(0 <= float(r["success"]) <= 1 for r in rows)
     # the library's defaults, one policy for both distances
-    assert rows[0]["settings"] == rows[2]["settings"] == "k16 kmax1024 h20 esc5"
+    assert rows[0]["settings"] == rows[2]["settings"] == "k16 kmax1024 h20 esc5 follow"
     assert rows[4]["settings"] == rows[6]["settings"] == (
         "256x2 T0.1 h1 fut0.7 rnd0.3 steps20")
     assert float(rows[4]["goal_seconds"]) == 0  # a network needs no goal's search
@@ -119,7 +119,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     rows = rows_of(trial / "results" / "goals.csv")
     assert [(r["distance"], r["tasks"]) for r in rows] == [
         ("neural + 40 waypoints", "validation"), ("neural + 40 waypoints", "evaluation")]
-    assert rows[0]["settings"] == "k16 kmax1024 h20 esc5"
+    assert rows[0]["settings"] == "k16 kmax1024 h20 esc5 follow"
     # the reports of both jobs, from their result files (another dataset seed's too)
     (tmp_path / "results" / f"{stem}-seed2.json").write_text(
         (tmp_path / "results" / f"{stem}.json").read_text())

@@ -26,8 +26,8 @@ from .neighbors import NeighborSearch
 # 1: scale None searched raw states, escape_radius in its units; 2: rule, near_goal, escapes,
 # min_move and min_progress; 3: all of them dropped; 4: the escapes back, on by default (the
 # validation tasks of the networks show them to pay: docs/goals.md,
-# results/pointmaze/ablation.md)
-_PARAMS_VERSION = 4
+# results/pointmaze/ablation.md); 5: follow (files before it act as follow=False)
+_PARAMS_VERSION = 5
 #: parameters of earlier versions that this one drops when it loads their files
 _REMOVED = ("rule", "near_goal", "min_move", "min_progress")
 
@@ -40,7 +40,8 @@ class GoalReacher:
     :class:`~tsdl_torch.neighbors.NeighborSearch` over the samples in transition units,
     ``scale``: a KD-tree in low dimension, faiss beyond) are candidates. Each scores the least
     distance to g of its next ``horizon`` states in its episode; the policy copies the
-    action of the best one (a continuous action as it is). Where none of them
+    action of the best one (a continuous action as it is), and with ``follow`` then follows
+    that sample's episode up to its state nearest g over the next steps. Where none of them
     promises progress (no score below the nearest candidates' own distance to g), the
     candidates widen, doubling ``k`` up to ``k_max``. Where even the widest promise none,
     or the distance to g grew over the last ``horizon`` steps, the policy *escapes*: it
@@ -79,6 +80,16 @@ class GoalReacher:
         that a feature that moves every step (a robot's arm) weighs less than one that moves
         rarely (a cube, a button) and a candidate shares the agent's slow features; "std":
         each feature's standard deviation; None: the states as given.
+    follow : bool
+        After each choice, follow the chosen sample's episode, up to its state nearest the
+        goal within the horizon, as the escapes follow theirs (below): each step copies the
+        candidate whose move, made from the agent's state, lands nearest the episode's state
+        a few rows past the agent's place on it; then choose again. A copied action moves
+        the agent parallel to the sample's episode, never onto it: where a dataset's nearest
+        samples lie far off in many dimensions (an arm's pose beside a puzzle's buttons),
+        copying hovers and following presses through (puzzle-3x3: 49 % of the validation
+        tasks against 5 %; the mazes within 0.7 points; docs/goals.md). False: version 4's
+        policy, a copied action a step.
     escape_radius : float > 0 or None
         The escapes' reach, in steps (``step_``: the median length of a transition in the
         search's units, so that it means the same in any state space). At a trap (above),
@@ -120,8 +131,8 @@ class GoalReacher:
     """
 
     def __init__(self, distance, transitions, k=16, horizon=20, k_max=1024, scale="transitions",
-                 escape_radius=5.0, escape_horizons=None, escape_samples=1024, goal_check=None,
-                 cache=8):
+                 follow=True, escape_radius=5.0, escape_horizons=None, escape_samples=1024,
+                 goal_check=None, cache=8):
         check_distance_and_batch(distance, transitions)
         self.distance, self.transitions = distance, transitions
         self.k = check_scalar(k, "k", numbers.Integral, low=1)
@@ -131,6 +142,9 @@ class GoalReacher:
         self.cache = check_scalar(cache, "cache", numbers.Integral, low=1)
         self.scale = scale
         self.scale_ = _search_scale(transitions, scale)
+        if not isinstance(follow, (bool, np.bool_)):
+            raise ValueError(f"follow must be True or False; got {follow!r}")
+        self.follow = bool(follow)
         self.escape_radius = None if escape_radius is None else float(check_scalar(
             escape_radius, "escape_radius", numbers.Real, low=0, low_inclusive=False))
         self.escape_horizons = escape_horizons
@@ -176,7 +190,8 @@ class GoalReacher:
         not depend on the settings, so comparing them on the same goals costs one search per
         goal. Returns the new policy."""
         params = dict(k=self.k, horizon=self.horizon, k_max=self.k_max, scale=self.scale,
-                      escape_radius=self.escape_radius, escape_horizons=self.escape_horizons,
+                      follow=self.follow, escape_radius=self.escape_radius,
+                      escape_horizons=self.escape_horizons,
                       escape_samples=self.escape_samples, goal_check=self.goal_check,
                       cache=self.cache)
         unknown = sorted(set(changes) - set(params))
@@ -199,7 +214,8 @@ class GoalReacher:
             else ", scale=<array>")
         escape = ", escape_radius=" + ("None" if self.escape_radius is None
                                        else f"{self.escape_radius:g}")
-        return f"k={self.k}{widen}, horizon={self.horizon}{escape}{scale}"
+        return (f"k={self.k}{widen}, horizon={self.horizon}, follow={self.follow}{escape}"
+                f"{scale}")
 
     def __repr__(self):
         return f"GoalReacher({self.distance!r}, {self.extra_repr()})"
@@ -280,7 +296,26 @@ class GoalReacher:
             stuck, here = self._choose(z, rows, g, out)
             if self.escape_radius is not None and len(rows):
                 self._escapes(rows, stuck, here, z, g, out)
+            if self.follow:
+                self._start_follows(rows, z, g, out)
         return out
+
+    def _start_follows(self, rows, z, g, out):
+        """``follow``: each of ``rows`` not on a path takes its chosen sample's episode, up to
+        its state nearest ``g`` within the horizon, as a path, and steps along it."""
+        d, _ = self._distances(g)
+        key = g.tobytes()
+        for i in rows.tolist():
+            if i in self._paths:
+                continue
+            c = int(out[i])
+            seg = np.arange(c, min(c + self.horizon - 1, self._run_end[c]) + 1)
+            end = int(seg[np.argmin(d[self._next_row[seg]])])
+            if end - c > self._LEAD:  # a path too short to steer along: the copied action
+                self._paths[i] = dict(goal=key, row=c, end=end, left=2 * self.horizon)
+                j = self._follow(i, z[i], g)
+                if j >= 0:
+                    out[i] = j
 
     def _choose(self, z, rows, g, out):
         """Fill ``out[rows]`` for the rows of ``z`` (scaled states) heading to goal ``g``;
@@ -438,7 +473,7 @@ class GoalReacher:
                     transitions=self.transitions._payload(), scale=tensors(self.scale_),
                     params_version=_PARAMS_VERSION,
                     params=dict(k=self.k, horizon=self.horizon, k_max=self.k_max,
-                                escape_radius=self.escape_radius,
+                                follow=self.follow, escape_radius=self.escape_radius,
                                 escape_horizons=(None if self.escape_horizons is None
                                                  else list(self._escape_h)),
                                 escape_samples=self.escape_samples, cache=self.cache))
@@ -470,11 +505,13 @@ class GoalReacher:
         params = {n: v for n, v in params.items() if n in _SAVED and n not in removed}
         if version < 4:  # the escapes as saved: off, unless version 2 had them on
             params.setdefault("escape_radius", None)
+        if version < 5:  # no path following before version 5
+            params.setdefault("follow", False)
         return cls(object_from_payload(data["distance"], device), tr, scale=scale, **params)
 
 
-_SAVED = ("k", "horizon", "k_max", "escape_radius", "escape_horizons", "escape_samples",
-          "cache")
+_SAVED = ("k", "horizon", "k_max", "follow", "escape_radius", "escape_horizons",
+          "escape_samples", "cache")
 
 
 def _search_scale(tr, scale):

@@ -121,6 +121,8 @@ def settings_of(policy):
     p = policy
     parts = [f"k{p.k}", f"kmax{p.k_max}", f"h{p.horizon}",
              "esc-" if p.escape_radius is None else f"esc{p.escape_radius:g}"]
+    if p.follow:
+        parts.append("follow")
     if not (isinstance(p.scale, str) and p.scale == "transitions"):
         parts.append(f"scale{p.scale if p.scale is None or isinstance(p.scale, str) else '*'}")
     return " ".join(parts)
@@ -247,7 +249,7 @@ def default_settings():
     the rows of the report's main table."""
     from types import SimpleNamespace
     reacher = SimpleNamespace(**{k: default_of(GoalReacher, k) for k in (
-        "k", "k_max", "horizon", "escape_radius", "scale")})
+        "k", "k_max", "horizon", "escape_radius", "scale", "follow")})
     network = SimpleNamespace(settings=GoalPolicy().settings, steps_=0)
     return {"reacher": settings_of(reacher), "network": _settings_key(
         network_settings_of(network))}
