@@ -130,7 +130,7 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     report = (tmp_path / "results" / "goals.md").read_text()
     line = next(x for x in report.splitlines() if x.startswith(f"| {name} | exact | reacher"))
     assert line.count("(2) |") == 2 and "| 82 |" in line  # two goal seeds of each split
-    main, other = report.split("## Other settings")
+    main = report.split("## Other settings")[0]  # every row here is a default
     assert f"| {name} | neural | network |" in main  # the default, its steps a column
     assert f"| {name} | exact | reacher |" in main
 
