@@ -104,11 +104,16 @@ def _file_tag(dist):
     return f"_waypoints{len(dist.waypoints_)}" if isinstance(dist, WaypointDistance) else ""
 
 
-def network_settings_of(policy):
-    """A GoalPolicy's settings as one short string (a goals.csv column)."""
-    s = policy.settings
+def _network_settings(s):
+    """GoalPolicy settings (its ``settings`` dict) as one short string."""
     return (f"{s['hidden']}x{s['n_layers']} T{s['temperature']:g} h{s['lookahead']} "
-            f"fut{s['p_future']:g} rnd{s['p_random']:g} steps{policy.steps_}")
+            f"fut{s['p_future']:g} rnd{s['p_random']:g}")
+
+
+def network_settings_of(policy):
+    """A fitted GoalPolicy's settings and its step count as one short string (a goals.csv
+    column)."""
+    return f"{_network_settings(policy.settings)} steps{policy.steps_}"
 
 
 def _goal_seconds(policy):
@@ -250,15 +255,18 @@ def default_settings():
     from types import SimpleNamespace
     reacher = SimpleNamespace(**{k: default_of(GoalReacher, k) for k in (
         "k", "k_max", "horizon", "escape_radius", "scale", "follow")})
-    network = SimpleNamespace(settings=GoalPolicy().settings, steps_=0)
-    return {"reacher": settings_of(reacher), "network": _settings_key(
-        network_settings_of(network))}
+    return {"reacher": settings_of(reacher),
+            "network": _network_settings(GoalPolicy().settings)}
+
+
+#: a network row's fitted step count, the end of its settings string
+_STEPS = re.compile(r" steps(\d+)$")
 
 
 def _settings_key(settings):
     """A settings string without the fitted step count: the steps a fit made within its time
     budget vary from run to run, so seeds of one setting share a row."""
-    return re.sub(r" steps\d+$", "", settings)
+    return _STEPS.sub("", settings)
 
 
 def write_report(results_root):
@@ -296,8 +304,7 @@ def write_report(results_root):
             tasks = " ".join(f"{v:.0f}" for v in per)
         cell = {s: (f"{100 * mean(s, 'success'):.1f} ({len(splits[s])})" if s in splits
                     else "") for s in ("validation", "evaluation")}
-        fitted = sorted({m.group(1) for r in ev for m in [re.search(r"steps(\d+)$",
-                                                                      r["settings"])] if m})
+        fitted = sorted({m.group(1) for r in ev for m in [_STEPS.search(r["settings"])] if m})
         anchors = anchors_of.get(dataset, {})
         is_default = defaults.get(policy) == settings
         name = policy if is_default else f"{policy} ({settings})"
