@@ -88,8 +88,9 @@ class GoalReacher:
         the agent parallel to the sample's episode, never onto it: where a dataset's nearest
         samples lie far off in many dimensions (an arm's pose beside a puzzle's buttons),
         copying hovers and following presses through (puzzle-3x3: 49 % of the validation
-        tasks against 5 %; the mazes within 0.7 points; docs/goals.md). False: version 4's
-        policy, a copied action a step.
+        tasks against 5 %, its evaluation tasks 22.8 % against 3.2 %; the mazes 0.7 points
+        lower on validation and 1.5 on evaluation, most on the giant ones; docs/goals.md).
+        False: version 4's policy, a copied action a step.
     escape_radius : float > 0 or None
         The escapes' reach, in steps (``step_``: the median length of a transition in the
         search's units, so that it means the same in any state space). At a trap (above),
