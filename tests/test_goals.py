@@ -197,6 +197,8 @@ def test_evaluate_goals_on_validation_tasks_reports_each_band():
     assert "task1" not in r
     again = evaluate_goals(pol, env, episodes_per_task=1, seed=2, tasks=tasks)
     assert again["per_task"] == r["per_task"]  # the same seed, the same episodes
+    backwards = evaluate_goals(pol, env, episodes_per_task=1, seed=2, tasks=tasks[::-1])
+    assert list(backwards["bands"]) == list(r["bands"])  # short to long, in any task order
     with pytest.raises(ValueError, match="not a mix"):
         evaluate_goals(pol, env, episodes_per_task=1, tasks=[1, tasks[0]])
     with pytest.raises(ValueError, match=r"tasks must be evaluation task ids in 1\.\.5"):

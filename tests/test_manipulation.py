@@ -241,7 +241,8 @@ def test_validation_tasks_differ_from_the_evaluation_tasks(env_name):
 
 
 def _values(t):
-    return [v for k, v in sorted(t.items()) if k != "task_name" and not isinstance(v, dict)] + [
+    return [v for k, v in sorted(t.items()) if k not in ("task_name", "band")
+            and not isinstance(v, dict)] + [
         np.ravel(v) for k, sub in sorted(t.items()) if isinstance(sub, dict)
         for _, v in sorted(sub.items())]
 
@@ -314,6 +315,29 @@ def test_a_scene_validation_task_resets_the_env_to_it():
     goal = info["goal"][19:22] / 10 + CENTER
     assert np.linalg.norm(goal - task["goal"]["block_xyzs"][0]) < 0.02
     env.close()
+
+
+@pytest.mark.parametrize("env_name", [PUZZLE, PUZZLE4])
+def test_a_puzzle_task_s_band_is_its_fewest_presses(env_name):
+    rows, cols = (3, 3) if env_name == PUZZLE else (4, 4)
+    seen = set()
+    for t in M.validation_tasks(env_name, 60, seed=3):
+        X, Y = (observations(t[k], rows, cols) for k in ("init_button_states",
+                                                          "goal_button_states"))
+        p = M.fewest_presses(env_name, X, Y)[0, 0]
+        assert t["band"] == ("1-3 presses" if p <= 3 else "4-5 presses" if p <= 5
+                             else "6+ presses")
+        seen.add(t["band"])
+    assert seen == {"1-3 presses", "4-5 presses", "6+ presses"}
+
+
+def test_cube_and_scene_tasks_bands():
+    far = lambda t: 100 * np.linalg.norm(t["init_xyzs"] - t["goal_xyzs"], axis=1).sum()  # noqa
+    for t in M.validation_tasks(CUBE, 40, seed=3):  # one cube: its travel
+        cm = far(t)
+        assert t["band"] == ("0-20 cm" if cm < 20 else "20-40 cm" if cm < 40 else "40+ cm")
+    bands = {t["band"] for t in M.validation_tasks(SCENE, 40, seed=3)}
+    assert bands <= {"1-2 objects", "3 objects", "4-5 objects"} and len(bands) >= 2
 
 
 def test_validation_tasks_bad_arguments():

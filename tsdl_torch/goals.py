@@ -9,6 +9,7 @@ protocol on a PointMaze (or any goal-conditioned OGBench maze).
 from __future__ import annotations
 
 import numbers
+import re
 import time
 import warnings
 from collections import OrderedDict
@@ -615,7 +616,8 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
         successful episodes), ``episodes``, ``seconds``, ``seconds_per_step``. With task ids,
         each task's success and steps (``task<i>``, ``task<i>_steps``); with task dicts, each
         task's success in order (``per_task``) and, for tasks that carry a ``band``, the
-        success per band (``bands``, with ``band_tasks``: how many tasks each holds). With
+        success per band, short to long (``bands``, with ``band_tasks``: how many tasks each
+        holds). With
         ``record``, the first ``record`` trajectories of each task (``trajectories``: task id,
         or position from 1 in the list -> list of (observations, goal, success)).
     """
@@ -693,9 +695,10 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
         for (label, _, band) in runs:
             if band is not None:
                 bands.setdefault(band, []).append(np.mean(wins_of[label]))
-        if bands:
-            out["bands"] = {b: float(np.mean(v)) for b, v in bands.items()}
-            out["band_tasks"] = {b: len(v) for b, v in bands.items()}
+        if bands:  # short to long: bands named by their least length ("1-4 cells", "6+ ...")
+            order = sorted(bands, key=lambda b: (int(re.match(r"\d*", b).group() or 10**9), b))
+            out["bands"] = {b: float(np.mean(bands[b])) for b in order}
+            out["band_tasks"] = {b: len(bands[b]) for b in order}
     out.update(success=float(np.mean(all_wins)), episodes=len(all_wins),
                steps_to_success=float(np.mean(all_steps)) if all_steps else float("nan"),
                seconds=seconds, seconds_per_step=seconds / max(1, total_steps))

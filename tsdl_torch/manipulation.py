@@ -668,6 +668,28 @@ def _trivial(env_name, t):
     return _scene_match(t["init"], t["goal"])
 
 
+def _band(env_name, t):
+    """A task's difficulty band, for :func:`~tsdl_torch.evaluate_goals`'s success per band: the
+    fewest presses (puzzles), the cubes' travel (cube sets), the objects to change (scene)."""
+    family = _FAMILY[env_name]
+    if family == "puzzle":
+        rows, cols = _grid(env_name)
+        diff = np.asarray(t["init_button_states"]) ^ np.asarray(t["goal_button_states"])
+        p = int(_presses(rows, cols)[int(diff @ (1 << np.arange(rows * cols)))])
+        return "1-3 presses" if p <= 3 else "4-5 presses" if p <= 5 else "6+ presses"
+    if family == "cube":  # the least travel over the env's orders of the cubes
+        a, b = np.asarray(t["init_xyzs"]), np.asarray(t["goal_xyzs"])
+        cm = 100 * min(np.linalg.norm(a[list(p)] - b, axis=1).sum()
+                       for p in itertools.permutations(range(len(a))))
+        return "0-20 cm" if cm < 20 else "20-40 cm" if cm < 40 else "40+ cm"
+    a, b = t["init"], t["goal"]
+    k = (int(not _near([(a["block_xyzs"], b["block_xyzs"])]))
+         + int(np.sum(np.asarray(a["button_states"]) != np.asarray(b["button_states"])))
+         + int(abs(a["drawer_pos"] - b["drawer_pos"]) > _CUBE)
+         + int(abs(a["window_pos"] - b["window_pos"]) > _CUBE))
+    return "1-2 objects" if k <= 2 else "3 objects" if k == 3 else "4-5 objects"
+
+
 def validation_tasks(env_name, n, seed=0):
     """``n`` tasks drawn like the environment's own, none of them one of its five evaluation
     tasks: to choose settings on without looking at the evaluation tasks.
@@ -692,6 +714,12 @@ def validation_tasks(env_name, n, seed=0):
     matches an evaluation task (every object within the success radius, 4 cm, of that task's
     start and goal: a validation task may share a start or a goal with one, not both) or an
     earlier validation task.
+
+    Each also carries its difficulty, ``band`` (the env ignores it; ``evaluate_goals``
+    reports success per band): the fewest presses (puzzles: ``"1-3 presses"``, ``"4-5
+    presses"``, ``"6+ presses"``), the cubes' travel (``"0-20 cm"``, ``"20-40 cm"``,
+    ``"40+ cm"``) or the objects to change (scene: ``"1-2 objects"``, ``"3 objects"``,
+    ``"4-5 objects"``). The draws do not depend on it.
 
     Parameters
     ----------
@@ -719,5 +747,5 @@ def validation_tasks(env_name, n, seed=0):
         t = _draw_task(env_name, facts, rng)
         if _trivial(env_name, t) or any(_same(env_name, t, e) for e in facts["tasks"] + out):
             continue
-        out.append(dict(task_name=f"validation{len(out) + 1}", **t))
+        out.append(dict(task_name=f"validation{len(out) + 1}", **t, band=_band(env_name, t)))
     return out
