@@ -193,6 +193,7 @@ def test_evaluate_goals_on_validation_tasks_reports_each_band():
     assert r["episodes"] == 4 and len(r["per_task"]) == 4
     assert r["band_tasks"] == {t["band"]: 1 for t in tasks}
     assert r["success"] == np.mean(r["per_task"])
+    assert 0 < r["policy_seconds_per_step"] < r["seconds_per_step"]  # the simulator's apart
     assert r["bands"] == {t["band"]: s for t, s in zip(tasks, r["per_task"])}
     assert "task1" not in r
     again = evaluate_goals(pol, env, episodes_per_task=1, seed=2, tasks=tasks)

@@ -141,9 +141,10 @@ def test_the_goal_report_keeps_only_the_defaults_in_its_main_table(tmp_path):
     base = dict(dataset="pointmaze-medium-navigate-v0", distance="exact", n_tasks=5,
                 episodes_per_task=50, goal_seed=0, detail="100 80 60 40 20",
                 steps_to_success=10, ms_per_step=1.0, seconds=1, goal_seconds=0,
-                tasks="evaluation")
+                policy_ms_per_step=0.5, tasks="evaluation")
+    older = {k: v for k, v in base.items() if k != "policy_ms_per_step"}  # before the column
     rows = [dict(base, seed=0, policy="reacher", settings=d["reacher"], success=0.6),
-            dict(base, seed=1, policy="reacher", settings=d["reacher"], success=0.8),
+            dict(older, seed=1, policy="reacher", settings=d["reacher"], success=0.8),
             dict(base, seed=0, policy="reacher", settings="k16 kmax1024 h50 esc-",
                  success=0.1),
             dict(base, seed=0, policy="network", settings=d["network"] + " steps123",
@@ -156,6 +157,7 @@ def test_the_goal_report_keeps_only_the_defaults_in_its_main_table(tmp_path):
     lines = [x for x in main.splitlines() if x.startswith("| pointmaze")]
     assert len(lines) == 2  # one row per policy: its seeds averaged, the steps listed
     assert "| reacher | | 70.0 (2) |" in lines[1].replace("|  |", "| |")
+    assert "| 0.50 (1.00) |" in lines[1]  # the policy's own ms, over the rows that have it
     assert "| network | | 60.0 (2) |" in lines[0].replace("|  |", "| |")
     assert "123, 456" in lines[0]
     assert "reacher (k16 kmax1024 h50 esc-)" in other and "h50" not in main

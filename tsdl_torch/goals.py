@@ -613,7 +613,9 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
     -------
     dict
         ``success`` (mean over all episodes, in [0, 1]), ``steps_to_success`` (mean over the
-        successful episodes), ``episodes``, ``seconds``, ``seconds_per_step``. With task ids,
+        successful episodes), ``episodes``, ``seconds``, ``seconds_per_step`` (the
+        simulator's steps included) and ``policy_seconds_per_step`` (the policy's ``act`` and
+        ``reset`` alone; a goal's preparation inside them included). With task ids,
         each task's success and steps (``task<i>``, ``task<i>_steps``); with task dicts, each
         task's success in order (``per_task``) and, for tasks that carry a ``band``, the
         success per band, short to long (``bands``, with ``band_tasks``: how many tasks each
@@ -643,7 +645,7 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
     from tqdm.auto import tqdm
     state = np.random.get_state()
     np.random.seed(seed)
-    out, trajectories, total_steps = {}, {}, 0
+    out, trajectories, total_steps, acting = {}, {}, 0, 0.0
     wins_of, steps_of = {}, {}
     t_start = time.perf_counter()
     try:
@@ -656,13 +658,18 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
                 kw = dict(seed=seed) if first else {}
                 first = False
                 obs, info = env.reset(options=options, **kw)
+                t_act = time.perf_counter()
                 if callable(getattr(policy, "reset", None)):  # a stateful policy's new episode
                     policy.reset()
+                acting += time.perf_counter() - t_act
                 goal = np.asarray(info["goal"], np.float64)
                 path, success, steps = [obs], False, 0
                 done = False
                 while not done:
-                    obs, _, term, trunc, info = env.step(act(obs, goal))
+                    t_act = time.perf_counter()
+                    action = act(obs, goal)
+                    acting += time.perf_counter() - t_act
+                    obs, _, term, trunc, info = env.step(action)
                     steps += 1
                     if len(trajectories.get(label, ())) < record:
                         path.append(obs)
@@ -701,7 +708,8 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
             out["band_tasks"] = {b: len(bands[b]) for b in order}
     out.update(success=float(np.mean(all_wins)), episodes=len(all_wins),
                steps_to_success=float(np.mean(all_steps)) if all_steps else float("nan"),
-               seconds=seconds, seconds_per_step=seconds / max(1, total_steps))
+               seconds=seconds, seconds_per_step=seconds / max(1, total_steps),
+               policy_seconds_per_step=acting / max(1, total_steps))
     if record:
         out["trajectories"] = trajectories
     return out

@@ -36,7 +36,7 @@ from .runlog import Run
 _KEY = ("dataset", "seed", "distance", "policy", "settings", "tasks", "n_tasks",
         "episodes_per_task", "goal_seed")
 _CSV = _KEY + ("success", "detail", "steps_to_success", "ms_per_step", "seconds",
-               "goal_seconds")
+               "goal_seconds", "policy_ms_per_step")
 
 
 def distances_of(cfg, tr, run_dir):
@@ -200,8 +200,8 @@ def run_goals(cfg: GoalJobConfig):
             run.scalar(f"{label}/{split}_success", res["success"])
             run.scalar(f"{label}/{split}_steps_to_success", res["steps_to_success"])
             print(f"{name} {label} {split}: success {res['success']:.3f} ({detail}); "
-                  f"{res['seconds']:.0f} s, {1000 * res['seconds_per_step']:.2f} ms a step",
-                  flush=True)
+                  f"{res['seconds']:.0f} s, {1000 * res['seconds_per_step']:.2f} ms a step "
+                  f"({1000 * res['policy_seconds_per_step']:.2f} the policy's)", flush=True)
             rows.append(dict(
                 dataset=name, seed=cfg.seed, distance=dist_name + _chained(dists[dist_name]),
                 policy=kind, settings=(settings_of(policy) if kind == "reacher"
@@ -212,7 +212,8 @@ def run_goals(cfg: GoalJobConfig):
                 goal_seed=cfg.goal_seed, success=res["success"], detail=detail,
                 steps_to_success=res["steps_to_success"],
                 ms_per_step=1000 * res["seconds_per_step"], seconds=res["seconds"],
-                goal_seconds=res["goal_seconds"]))
+                goal_seconds=res["goal_seconds"],
+                policy_ms_per_step=1000 * res["policy_seconds_per_step"]))
     run.metrics.update(dataset=name, results=out)
     if cfg.record:  # one picture per distance, so a run of one leaves the other's alone
         stem = dataset_files(cfg)[3].name  # the dataset file's stem: size and seed
@@ -289,14 +290,18 @@ def write_report(results_root):
     anchors_of = {d: a for f in FAMILIES for d, a in f.anchors.items()}
     methods = list(dict.fromkeys(m for (d, *_) in by for m in anchors_of.get(d, {})))
     defaults = default_settings()
-    head = ["| dataset | distance | policy | validation | evaluation | tasks 1-5 | ms a step | "
+    head = ["| dataset | distance | policy | validation | evaluation | tasks 1-5 | "
+            "ms a step: the policy's (with the simulator) | "
             "steps fitted | " + " | ".join(methods) + " |",
             "|---|---|---|---|---|---|---|---|" + "---|" * len(methods)]
     main, other = list(head), [h.replace("| policy |", "| policy (settings) |") for h in head]
     for (dataset, dist, policy, settings), splits in sorted(by.items()):
-        def mean(split, key):
-            rs = splits.get(split, [])
+        def mean(split, key):  # over the rows that have it (older rows lack some columns)
+            rs = [r for r in splits.get(split, []) if r.get(key)]
             return np.mean([float(r[key]) for r in rs]) if rs else float("nan")
+        def ms(split):  # the policy's own, then with the simulator's steps
+            own, whole = mean(split, "policy_ms_per_step"), mean(split, "ms_per_step")
+            return f"{whole:.2f}" if np.isnan(own) else f"{own:.2f} ({whole:.2f})"
         ev = splits.get("evaluation", [])
         tasks = ""
         if ev:
@@ -310,7 +315,7 @@ def write_report(results_root):
         name = policy if is_default else f"{policy} ({settings})"
         (main if is_default else other).append(
             f"| {dataset} | {dist} | {name} | {cell['validation']} | {cell['evaluation']} | "
-            f"{tasks} | {mean('evaluation', 'ms_per_step'):.2f} | {', '.join(fitted)} | "
+            f"{tasks} | {ms('evaluation')} | {', '.join(fitted)} | "
             + " | ".join(str(anchors.get(m, "")) for m in methods) + " |")
     out = [f"# {root.name} goal reaching: success (%) of the library's default policies", "",
            f"Written by `python -m train.goals --report` from `{root}/goals.csv`. Ours: "
