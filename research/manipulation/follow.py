@@ -91,11 +91,15 @@ def main():
         secs = time.perf_counter() - t0
         out[v] = recs
         del pol  # each variant holds its own search index (GBs at 1M)
-        keys = [k for k in recs[0] if k != "success"]
+        keys = [k for k in recs[0] if k not in ("success", "band")]
+        bands = {}
+        for t, r in zip(tasks, recs):
+            bands.setdefault(t["band"], []).append(r["success"])
         print(f"{v}: success {np.mean([r['success'] for r in recs]):.2f}, "
               + ", ".join(f"{k} {np.mean([r[k] for r in recs]):.2f}" for k in keys)
-              + f"; {secs:.0f} s, {1000 * secs / sum(r['steps'] for r in recs):.1f} ms a step",
-              flush=True)
+              + f"; {secs:.0f} s, {1000 * secs / sum(r['steps'] for r in recs):.1f} ms a step"
+              + " (" + ", ".join(f"{b}: {np.mean(v):.2f} of {len(v)}"
+                                 for b, v in sorted(bands.items())) + ")", flush=True)
     if a.out:
         with open(a.out, "w") as fh:
             json.dump(out, fh)
