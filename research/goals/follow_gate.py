@@ -44,6 +44,7 @@ def main():
     ap.add_argument("--config", required=True)
     ap.add_argument("--tasks", type=int, default=100)
     ap.add_argument("--gates", type=float, nargs="+", default=[0.0, 1.0])
+    ap.add_argument("--seed", type=int, default=0, help="evaluate_goals' seed")
     ap.add_argument("--graph", default=None, help="default: the job's run folder's graph.pt")
     ap.add_argument("overrides", nargs="*", help="key=value of the goal job's config")
     a = ap.parse_args()
@@ -57,11 +58,13 @@ def main():
         pol = base.variant()  # shares the prepared goals
         pol.__class__, pol.gate, pol.offsets = GatedReacher, gate, []
         t0 = time.perf_counter()
-        r = evaluate_goals(pol, cfg.env, 1, 0, tasks=tasks)
+        r = evaluate_goals(pol, cfg.env, 1, a.seed, tasks=tasks)
         bands = " ".join(f"{b}: {100 * s:.0f}" for b, s in r.get("bands", {}).items())
-        print(f"gate {gate:g}: success {100 * r['success']:.0f} ({bands}); chosen sample "
+        print(f"seed {a.seed} gate {gate:g}: success {100 * r['success']:.0f} ({bands}); chosen sample "
               f"{np.median(pol.offsets):.2f} steps away (median; 90th percentile "
-              f"{np.percentile(pol.offsets, 90):.2f}); {time.perf_counter() - t0:.0f} s",
+              f"{np.percentile(pol.offsets, 90):.2f}); the policy "
+              f"{1000 * r['policy_seconds_per_step']:.2f} ms a step; "
+              f"{time.perf_counter() - t0:.0f} s",
               flush=True)
 
 
