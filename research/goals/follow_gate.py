@@ -10,9 +10,10 @@ lies more than ``gate`` median steps (``step_``) from the agent.
     python research/goals/follow_gate.py --config configs/pointmaze_giant_navigate.yaml --gates 0 1 3
     python research/goals/follow_gate.py --config configs/puzzle_3x3_play.yaml --gates 1 3
 
-On the family's validation tasks (never the evaluation tasks), the job's exact graph, one
-episode a task; gate 0 is the library's default. Prints success, success by band, and the
-median distance (in steps) from the agent to its chosen sample.
+On the family's validation tasks (never the evaluation tasks), the job's exact graph (or its
+network, ``--distance neural``), one episode a task; gate 0 is the library's default. Prints
+success, success by band, the median distance (in steps) from the agent to its chosen sample
+and the policy's own milliseconds a step.
 """
 import argparse
 import os
@@ -25,7 +26,8 @@ import tsdl_torch as T  # noqa: E402
 from tsdl_torch.config import load_config  # noqa: E402
 from tsdl_torch.goals import GoalReacher, evaluate_goals  # noqa: E402
 from tsdl_torch.jobs.config import GoalJobConfig  # noqa: E402
-from tsdl_torch.jobs.datasets import dataset_files, family, run_folder  # noqa: E402
+from tsdl_torch.jobs.datasets import (dataset_files, family, run_folder,  # noqa: E402
+                                      saved_network)
 
 
 class GatedReacher(GoalReacher):
@@ -45,12 +47,14 @@ def main():
     ap.add_argument("--tasks", type=int, default=100)
     ap.add_argument("--gates", type=float, nargs="+", default=[0.0, 1.0])
     ap.add_argument("--seed", type=int, default=0, help="evaluate_goals' seed")
+    ap.add_argument("--distance", default="exact", choices=("exact", "neural"))
     ap.add_argument("--graph", default=None, help="default: the job's run folder's graph.pt")
     ap.add_argument("overrides", nargs="*", help="key=value of the goal job's config")
     a = ap.parse_args()
     cfg = load_config(GoalJobConfig, a.config, a.overrides)
     tr = T.Transitions.from_ogbench(dataset_files(cfg)[1])
-    dist = T.load(a.graph or run_folder(cfg) / "graph.pt")
+    dist = (saved_network(run_folder(cfg) / "model.pt", cfg) if a.distance == "neural"
+            else T.load(a.graph or run_folder(cfg) / "graph.pt"))
     fam = family(cfg)
     tasks = fam.validation_tasks(cfg.env, a.tasks, 0)
     base = GatedReacher(dist, tr, goal_check=fam.goal_check(cfg.env))
@@ -60,7 +64,7 @@ def main():
         t0 = time.perf_counter()
         r = evaluate_goals(pol, cfg.env, 1, a.seed, tasks=tasks)
         bands = " ".join(f"{b}: {100 * s:.0f}" for b, s in r.get("bands", {}).items())
-        print(f"seed {a.seed} gate {gate:g}: success {100 * r['success']:.0f} ({bands}); chosen sample "
+        print(f"{a.distance} seed {a.seed} gate {gate:g}: success {100 * r['success']:.0f} ({bands}); chosen sample "
               f"{np.median(pol.offsets):.2f} steps away (median; 90th percentile "
               f"{np.percentile(pol.offsets, 90):.2f}); the policy "
               f"{1000 * r['policy_seconds_per_step']:.2f} ms a step; "
