@@ -545,11 +545,16 @@ def fewest_presses(env_name, X, Y):
     Shape:
         X: (n, d), Y: (m, d) -> (n, m)
     """
+    return _fewest(env_name, button_states(env_name, X), button_states(env_name, Y))
+
+
+def _fewest(env_name, A, B):
+    """:func:`fewest_presses` between button configurations ``A`` (n, buttons) and ``B`` (m,
+    buttons), 0/1 arrays: one lookup a pair in the table of difference patterns."""
     rows, cols = _grid(env_name)
     weights = 1 << np.arange(rows * cols, dtype=np.int64)
-    cx = button_states(env_name, X) @ weights
-    cy = button_states(env_name, Y) @ weights
-    return _presses(rows, cols)[cx[:, None] ^ cy[None, :]]
+    ca, cb = np.atleast_2d(A) @ weights, np.atleast_2d(B) @ weights
+    return _presses(rows, cols)[ca[:, None] ^ cb[None, :]]
 
 
 # --------------------------------------------------------------------------------------------
@@ -673,9 +678,7 @@ def _band(env_name, t):
     fewest presses (puzzles), the cubes' travel (cube sets), the objects to change (scene)."""
     family = _FAMILY[env_name]
     if family == "puzzle":
-        rows, cols = _grid(env_name)
-        diff = np.asarray(t["init_button_states"]) ^ np.asarray(t["goal_button_states"])
-        p = int(_presses(rows, cols)[int(diff @ (1 << np.arange(rows * cols)))])
+        p = _fewest(env_name, t["init_button_states"], t["goal_button_states"])[0, 0]
         return "1-3 presses" if p <= 3 else "4-5 presses" if p <= 5 else "6+ presses"
     if family == "cube":  # the least travel over the env's orders of the cubes
         a, b = np.asarray(t["init_xyzs"]), np.asarray(t["goal_xyzs"])
