@@ -57,10 +57,9 @@ def main():
             else T.load(a.graph or run_folder(cfg) / "graph.pt"))
     fam = family(cfg)
     tasks = fam.validation_tasks(cfg.env, a.tasks, 0)
-    base = GatedReacher(dist, tr, goal_check=fam.goal_check(cfg.env))
-    for gate in a.gates:
-        pol = base.variant()  # shares the prepared goals
-        pol.__class__, pol.gate, pol.offsets = GatedReacher, gate, []
+    pol = GatedReacher(dist, tr, goal_check=fam.goal_check(cfg.env))
+    for gate in a.gates:  # one policy: its prepared goals serve every gate
+        pol.gate, pol.offsets = gate, []
         t0 = time.perf_counter()
         r = evaluate_goals(pol, cfg.env, 1, a.seed, tasks=tasks)
         bands = " ".join(f"{b}: {100 * s:.0f}" for b, s in r.get("bands", {}).items())

@@ -85,7 +85,7 @@ def main():
         for v in ("landmarks", "set"):
             pol = GoalReacher(dist, tr, scale=None)
             if v == "set":
-                pol._sources = GoalSetSources(a.env, g, pol.states_, unscale=s)
+                pol._sources = GoalSetSources(a.env, dist, pol.states_, unscale=s)
             recs = [rollout(Scaled(pol, s), env, a.env, t, seed=i) for i, t in enumerate(tasks)]
             print(f"  {v}: success {np.mean([r['success'] for r in recs]):.2f}, cube travel (m) "
                   + ", ".join(f"{k} {np.mean([r[k] for r in recs]):.3f}"

@@ -20,33 +20,35 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import gymnasium  # noqa: E402
 import numpy as np  # noqa: E402
 import ogbench  # noqa: E402,F401  (registers the environments)
-from scipy.sparse.csgraph import dijkstra  # noqa: E402
 
 import tsdl_torch as T  # noqa: E402
 from tsdl_torch import manipulation as M  # noqa: E402
+from tsdl_torch._search import multi_source_rows  # noqa: E402
 from tsdl_torch.goals import GoalReacher  # noqa: E402
 
 
 class GoalSetSources:
     """Stands in for ``distance.sources(states)``: ``to(goal)`` gives each state's graph
-    distance to the nearest node that passes the goal's success test."""
+    distance to the nearest node that passes the goal's success test: one search of the
+    reversed graph from all of them (the landmark extension's kernel, with the passing nodes
+    as one start set at offset 0)."""
 
-    def __init__(self, env_name, graph, states, unscale=1.0):
-        self.env_name, self.graph, self.unscale = env_name, graph, unscale
-        self.nodes = graph.node_of(states)
-        if (self.nodes < 0).any():
+    def __init__(self, env_name, distance, states, unscale=1.0):
+        self.env_name, self.distance, self.unscale = env_name, distance, unscale
+        nodes = distance.graph.node_of(states)
+        if (nodes < 0).any():
             raise SystemExit("the policy's states must all be graph nodes")
-        self.reversed = graph.adjacency_.T.tocsr()
+        self.cols, self.inv = np.unique(nodes, return_inverse=True)
         self.passing = []
 
     def to(self, Y):
-        ok = np.flatnonzero(M.success(self.env_name, self.graph.states_ * self.unscale,
-                                      Y[0] * self.unscale))
+        g = self.distance.graph
+        ok = np.flatnonzero(M.success(self.env_name, g.states_ * self.unscale,
+                                      Y[0] * self.unscale)).astype(np.int64)
         self.passing.append(len(ok))
-        if not len(ok):
-            return np.full((len(self.nodes), 1), np.inf)
-        d = dijkstra(self.reversed, indices=ok, min_only=True)
-        return d[self.nodes][:, None]
+        row = multi_source_rows(*self.distance._csr_reversed(), np.array([0, len(ok)]), ok,
+                                np.zeros(len(ok)), self.cols, 1)[0]
+        return row[self.inv.reshape(-1)][:, None]
 
 
 def rollout(policy, env, env_name, task, seed):
@@ -82,7 +84,7 @@ def main():
     for v in a.variants:
         pol = GoalReacher(dist, tr)
         if v == "set":
-            pol._sources = GoalSetSources(a.env, dist.graph, pol.states_)
+            pol._sources = GoalSetSources(a.env, dist, pol.states_)
         t0 = time.perf_counter()
         recs = [rollout(pol, env, a.env, t, seed=i) for i, t in enumerate(tasks)]
         secs = time.perf_counter() - t0
