@@ -724,3 +724,14 @@ def test_the_fit_stops_in_time_for_its_final_evaluation(clocked, monkeypatch):
     # steps 1-2, evaluation (t = 5), steps 3-4, evaluation (t = 10): no time for a third
     assert [h["step"] for h in trainer.history_] == [2, 4]
     assert trainer.history_[-1]["seconds"] == 10.0
+
+
+def test_state_set_pairs_of_a_few_rows_in_any_order():
+    # the pairs read only their listed sources (repeated, unsorted, or none)
+    torch.manual_seed(0)
+    m = QuasimetricDistance(3, latent_dim=8, hidden=16)
+    X = np.random.default_rng(0).normal(size=(200, 3))
+    ss, P = m.state_set(X), m.pairwise(X, X)
+    q, t = np.array([150, 3, 150, 77, 3, 199]), np.array([0, 199, 5, 77, 3, 150])
+    np.testing.assert_allclose(ss.pairs(q, t), P[q, t])
+    assert ss.pairs(np.zeros(0, int), np.zeros(0, int)).shape == (0,)

@@ -90,8 +90,8 @@ def sort_components(X, m):
     n, dim = X.shape
     Z = X.reshape(n, dim // m, m)
     order = np.argsort(Z, axis=-1, kind="stable")
-    return (np.take_along_axis(Z, order, -1).reshape(n, dim).astype(np.float64),
-            order.reshape(n, dim).astype(np.int64))
+    return (np.take_along_axis(Z, order, -1).reshape(n, dim).astype(np.float64, copy=False),
+            order.reshape(n, dim).astype(np.int64, copy=False))
 
 
 # -- training: IQE components with their gradient ---------------------------------------------------

@@ -60,9 +60,13 @@ class LatentSpace:
             q, t: ``(p,)`` int -> ``(p,)`` float64.
         """
         if self._iqe_fast():
-            xs, xo = _kernels.sort_components(ZX, self.head.component_size)
+            # sort only the rows the pairs read: a state set's latents hold every state (a
+            # million at 1M), and sorting them all took three times their size
+            rows, q = np.unique(q, return_inverse=True)
+            xs, xo = _kernels.sort_components(ZX[rows], self.head.component_size)
             return float(self.log_scale.exp()) * _kernels.iqe_pairs(
-                xs, xo, ZY, q.astype(np.int64), t.astype(np.int64), *self._iqe_args())
+                xs, xo, ZY, q.astype(np.int64).reshape(-1), t.astype(np.int64),
+                *self._iqe_args())
         out = []
         for i in range(0, len(q), chunk):
             zx = torch.as_tensor(ZX[q[i:i + chunk]], dtype=torch.float32, device=self.device)

@@ -172,10 +172,11 @@ class QuasimetricDistance(nn.Module, Distance, LatentSpace):
     def latents(self, X, chunk=65536):
         """Encode states (numpy ``(n, d)``) into a float64 numpy array ``(n, latent_dim)``."""
         X = self._states(X, "X")
-        out = [self.encode(torch.as_tensor(X[i:i + chunk], dtype=torch.float32,
-                                           device=self.device)).double().cpu().numpy()
-               for i in range(0, len(X), chunk)]
-        return np.concatenate(out) if out else np.empty((0, self.config["latent_dim"]))
+        out = np.empty((len(X), self.config["latent_dim"]))  # filled in place: no second copy
+        for i in range(0, len(X), chunk):
+            out[i:i + chunk] = self.encode(torch.as_tensor(
+                X[i:i + chunk], dtype=torch.float32, device=self.device)).cpu().numpy()
+        return out
 
     def table_rows(self, X):
         """Row of each state (numpy ``(n, d)``) in the table, -1 where it holds none."""
