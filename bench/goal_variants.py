@@ -158,8 +158,9 @@ def main():
     else:
         tasks = (1, 2, 3, 4, 5)
     name = mazes.dataset_name(cfg.env, cfg.dataset_type)
-    dist = a.distance + (f"+{len(base.distance.waypoints_)}wp"
-                         if isinstance(base.distance, T.WaypointDistance) else "")
+    # the distance the default acts by (a network: chained through its waypoints)
+    dist = a.distance + (f"+{len(base.distance_.waypoints_)}wp"
+                         if isinstance(base.distance_, T.WaypointDistance) else "")
     print(f"{train.name}, {dist}, {a.tasks} tasks "
           f"({len(tasks)} x {a.episodes} episodes), seeds {a.seeds}", flush=True)
     # every variant shares the default's prepared goals: one search per goal in all

@@ -391,6 +391,7 @@ def test_files_of_earlier_parameter_versions_load_with_a_warning(tmp_path):
     data = torch.load(tmp_path / "p.pt", weights_only=True)
     X = np.arange(10.0)[:, None] + 0.2
     escapes = dict(escape_radius=3.0, escape_horizons=None, escape_samples=1024)
+    later = ("follow", "waypoints")  # the parameters of versions 5 and 6
     # version 2 (and 1) had rules, near_goal, escapes, min_move and min_progress; version 1
     # also wrote no version, meant raw states by scale None and its escape radius in them
     removed = dict(rule="closest", near_goal=1.0, min_move=0.1, min_progress=0.25)
@@ -411,18 +412,18 @@ def test_files_of_earlier_parameter_versions_load_with_a_warning(tmp_path):
         np.testing.assert_array_equal(back.act(X, [7.0]), pol.act(X, [7.0]))
     # version 3 had no escapes: its files act as they did, without them
     v3 = dict(data, params_version=3, params={n: v for n, v in data["params"].items()
-                                              if n not in escapes and n != "follow"})
+                                              if n not in escapes and n not in later})
     torch.save(v3, tmp_path / "v3.pt")
     assert T.load(tmp_path / "v3.pt").escape_radius is None
     # version 4 did not follow paths: its files act as they did
     v4 = dict(data, params_version=4, params={n: v for n, v in data["params"].items()
-                                              if n != "follow"})
+                                              if n not in later})
     torch.save(v4, tmp_path / "v4.pt")
     assert T.load(tmp_path / "v4.pt").follow is False
     for bad, match in ((dict(data, params_version=99), "version 99: this tsdl_torch reads "
-                                                       "versions 1 to 5"),
+                                                       "versions 1 to 6"),
                        (dict(data, params=dict(data["params"], knob=3)),
-                        r"version 5 holds parameters \['knob'\] that no version had")):
+                        r"version 6 holds parameters \['knob'\] that no version had")):
         torch.save(bad, tmp_path / "bad.pt")
         with pytest.raises(ValueError, match=match):
             T.load(tmp_path / "bad.pt")
@@ -440,3 +441,40 @@ def test_many_dimensions_search_candidates_with_faiss_and_act_the_same():
     X = np.arange(10.0)[:, None] + 0.2
     np.testing.assert_array_equal(high.act(pad(X), pad(np.array([[7.0]]))[0]),
                                   low.act(X, [7.0]))
+
+
+def test_the_network_is_chained_through_waypoints_by_default(tmp_path):
+    from tsdl_torch.waypoints import WaypointDistance
+    tr, _ = random_moves(600, 2, 0.5, seed=0)
+    torch.manual_seed(0)
+    net = T.QuasimetricDistance(2, latent_dim=8, hidden=16)
+    pol = GoalReacher(net, tr)
+    assert isinstance(pol.distance_, WaypointDistance) and pol.distance is net
+    assert pol.waypoints_ == len(pol.distance_.waypoints_) > 0 and "waypoints=" in repr(pol)
+    assert GoalReacher(net, tr, waypoints=None).distance_ is net
+    assert 0 < GoalReacher(net, tr, waypoints=64).waypoints_ <= 100
+    gd = T.GraphDistance(T.TSDLGraph.build(tr, 0.3))
+    exact = GoalReacher(gd, tr)
+    assert exact.distance_ is gd and exact.waypoints_ == 0  # the graph's long hops are exact
+    chained = WaypointDistance.from_transitions(net, tr, 64)
+    assert GoalReacher(chained, tr).distance_ is chained  # never chained twice
+    for bad in (1, True, "many", 2.5):
+        with pytest.raises(ValueError, match="waypoints"):
+            GoalReacher(net, tr, waypoints=bad)
+    # a variant keeps the chain (its hops computed once) unless it changes it
+    pol.set_goal([9.0, 9.0])
+    assert pol.variant(k_max=64).distance_ is pol.distance_
+    assert pol.variant(waypoints=None).distance_ is net
+    # the file holds the setting; the chain is rebuilt from it, acting the same
+    X = np.random.default_rng(1).uniform(0, 10, (20, 2))
+    pol.save(tmp_path / "p.pt")
+    back = T.load(tmp_path / "p.pt")
+    assert back.waypoints_ == pol.waypoints_
+    np.testing.assert_array_equal(back.act(X, [9.0, 9.0]), pol.act(X, [9.0, 9.0]))
+    # version 5 had none: its files act as they did, on the network itself
+    data = torch.load(tmp_path / "p.pt", weights_only=True)
+    v5 = dict(data, params_version=5, params={n: v for n, v in data["params"].items()
+                                              if n != "waypoints"})
+    torch.save(v5, tmp_path / "v5.pt")
+    v5 = T.load(tmp_path / "v5.pt")
+    assert isinstance(v5.distance_, T.QuasimetricDistance) and v5.waypoints_ == 0

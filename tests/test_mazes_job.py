@@ -1,6 +1,7 @@
 """The PointMaze job end to end on a tiny dataset: stages, resumption, outputs."""
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
@@ -91,8 +92,10 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
         (p, d, t, n) for p in ("reacher", "network") for d in ("exact", "neural")
         for t, n in (("validation", "4"), ("evaluation", "5"))]
     assert all(0 <= float(r["success"]) <= 1 for r in rows)
-    # the library's defaults, one policy for both distances
-    assert rows[0]["settings"] == rows[2]["settings"] == "k16 kmax1024 h20 esc5 follow"
+    # the library's defaults: one policy for both distances, the network chained through
+    # its waypoints (all of this small dataset's states)
+    assert rows[0]["settings"] == "k16 kmax1024 h20 esc5 follow"
+    assert re.fullmatch(r"k16 kmax1024 h20 esc5 follow wp\d+", rows[2]["settings"])
     assert rows[4]["settings"] == rows[6]["settings"] == (
         "256x2 T0.1 h1 fut0.7 rnd0.3 steps20")
     assert float(rows[4]["goal_seconds"]) == 0  # a network needs no goal's search
@@ -143,23 +146,32 @@ def test_the_goal_report_keeps_only_the_defaults_in_its_main_table(tmp_path):
                 steps_to_success=10, ms_per_step=1.0, seconds=1, goal_seconds=0,
                 policy_ms_per_step=0.5, tasks="evaluation")
     older = {k: v for k, v in base.items() if k != "policy_ms_per_step"}  # before the column
-    rows = [dict(base, seed=0, policy="reacher", settings=d["reacher"], success=0.6),
-            dict(older, seed=1, policy="reacher", settings=d["reacher"], success=0.8),
+    rows = [dict(base, seed=0, policy="reacher", settings=d["reacher", "exact"], success=0.6),
+            dict(older, seed=1, policy="reacher", settings=d["reacher", "exact"], success=0.8),
             dict(base, seed=0, policy="reacher", settings="k16 kmax1024 h50 esc-",
                  success=0.1),
-            dict(base, seed=0, policy="network", settings=d["network"] + " steps123",
+            dict(base, seed=0, policy="network", settings=d["network", "exact"] + " steps123",
                  success=0.5),
-            dict(base, seed=1, policy="network", settings=d["network"] + " steps456",
-                 success=0.7)]
+            dict(base, seed=1, policy="network", settings=d["network", "exact"] + " steps456",
+                 success=0.7),
+            # the network's default chains it through waypoints; without them: version 5
+            dict(base, seed=0, distance="neural", policy="reacher",
+                 settings=d["reacher", "neural"], success=0.9),
+            dict(base, seed=0, distance="neural", policy="reacher",
+                 settings=d["reacher", "exact"], success=0.4)]
     assert set(rows[0]) | {"seed", "policy", "settings", "success"} >= set(_CSV)
     append_rows(tmp_path / "goals.csv", rows)
     main, other = write_report(tmp_path).read_text().split("## Other settings")
     lines = [x for x in main.splitlines() if x.startswith("| pointmaze")]
-    assert len(lines) == 2  # one row per policy: its seeds averaged, the steps listed
+    assert len(lines) == 3  # one row per policy: its seeds averaged, the steps listed
     assert "| reacher | | 70.0 (2) |" in lines[1].replace("|  |", "| |")
     assert "| 0.50 (1.00) |" in lines[1]  # the policy's own ms, over the rows that have it
     assert "| network | | 60.0 (2) |" in lines[0].replace("|  |", "| |")
     assert "123, 456" in lines[0]
+    assert "| neural | reacher | | 90.0 (1) |" in lines[2].replace("|  |", "| |")
+    assert d["reacher", "neural"] == d["reacher", "exact"] + " wp4096"
+    assert f"| neural | reacher ({d['reacher', 'exact']}) | | 40.0 (1) |" in other.replace(
+        "|  |", "| |")
     assert "reacher (k16 kmax1024 h50 esc-)" in other and "h50" not in main
 
 

@@ -32,6 +32,9 @@ class Distance:
     """
 
     dim = None  # state dimension, when the distance knows it
+    #: The waypoints :class:`~tsdl_torch.GoalReacher` chains this distance through by
+    #: default (its ``waypoints="auto"``); None: none, the distance as it is.
+    goal_waypoints = None
 
     def pairwise(self, X, Y):
         """Directed distances from each row of X to each row of Y.

@@ -23,12 +23,14 @@ from .data import Transitions
 from .distances import check_distance_and_batch
 from .graph import feature_scale
 from .neighbors import NeighborSearch
+from .waypoints import WaypointDistance
 
 # 1: scale None searched raw states, escape_radius in its units; 2: rule, near_goal, escapes,
 # min_move and min_progress; 3: all of them dropped; 4: the escapes back, on by default (the
 # validation tasks of the networks show them to pay: docs/goals.md,
-# results/pointmaze/ablation.md); 5: follow (files before it act as follow=False)
-_PARAMS_VERSION = 5
+# results/pointmaze/ablation.md); 5: follow (files before it act as follow=False); 6: waypoints,
+# "auto" by default (files before it act as waypoints=None)
+_PARAMS_VERSION = 6
 #: parameters of earlier versions that this one drops when it loads their files
 _REMOVED = ("rule", "near_goal", "min_move", "min_progress")
 
@@ -81,6 +83,14 @@ class GoalReacher:
         that a feature that moves every step (a robot's arm) weighs less than one that moves
         rarely (a cube, a button) and a candidate shares the agent's slow features; "std":
         each feature's standard deviation; None: the states as given.
+    waypoints : "auto", int >= 2 or None
+        Chain ``distance`` through about this many waypoints of the transitions
+        (:meth:`WaypointDistance.from_transitions`, in the search's units ``scale``) before
+        acting: the shortest chain of its short hops, where a network errs over long ones.
+        "auto" (default): the distance's own ``goal_waypoints``: 4096 for a
+        :class:`~tsdl_torch.QuasimetricDistance` (giant stitch's validation tasks: 92 %
+        against 75 %), none for the exact graph, whose long distances are exact. None: the
+        distance as it is.
     follow : bool
         After each choice, follow the chosen sample's episode, up to its state nearest the
         goal within the horizon, as the escapes follow theirs (below): each step copies the
@@ -120,6 +130,10 @@ class GoalReacher:
     ----------
     states_ : ndarray (m, d)
         The distinct states the scores read (samples and their successors).
+    distance_ : Distance
+        The distance the policy acts by: ``distance``, or its chain through the waypoints.
+    waypoints_ : int
+        The waypoints of that chain (0: none).
     tree_ : NeighborSearch
         The candidate search over the scaled samples (its ``backend_``: a KD-tree up to 8
         dimensions; faiss's exact or HNSW index beyond, by size).
@@ -133,7 +147,7 @@ class GoalReacher:
     """
 
     def __init__(self, distance, transitions, k=16, horizon=20, k_max=1024, scale="transitions",
-                 follow=True, escape_radius=5.0, escape_horizons=None, escape_samples=1024,
+                 follow=True, waypoints="auto", escape_radius=5.0, escape_horizons=None, escape_samples=1024,
                  goal_check=None, cache=8):
         check_distance_and_batch(distance, transitions)
         self.distance, self.transitions = distance, transitions
@@ -164,6 +178,10 @@ class GoalReacher:
             raise ValueError(f"goal_check must be callable; got {type(goal_check).__name__}")
         self.goal_check = goal_check
         self.dim = transitions.state_dim
+        self.waypoints = waypoints
+        self.distance_ = self._chain(distance, transitions, waypoints)
+        self.waypoints_ = (len(self.distance_.waypoints_) if self.distance_ is not distance
+                           else 0)
         tr = transitions
         # the distinct states whose distances to a goal the scores read: the samples and their
         # successors (the later states of an episode are successors too)
@@ -185,6 +203,22 @@ class GoalReacher:
         # the episode (chained run) of each row: an escape scores one row per episode
         self._run = np.r_[0, np.cumsum(self._run_end[1:] != self._run_end[:-1])]
 
+    def _chain(self, distance, transitions, waypoints):
+        """``distance``, or its chain through ``waypoints`` waypoints ("auto": the distance's
+        ``goal_waypoints``); a distance already chained stays as it is."""
+        if waypoints == "auto":
+            n = getattr(distance, "goal_waypoints", None)
+        elif waypoints is None:
+            n = None
+        else:
+            if isinstance(waypoints, (bool, np.bool_)):
+                raise ValueError(f"waypoints must be 'auto', an integer >= 2 or None; got "
+                                 f"{waypoints!r}")
+            n = check_scalar(waypoints, "waypoints", numbers.Integral, low=2)
+        if n is None or isinstance(distance, WaypointDistance):
+            return distance
+        return WaypointDistance.from_transitions(distance, transitions, n, scale=self.scale_)
+
     def variant(self, **changes):
         """A GoalReacher on the same distance and transitions with some settings changed
         (GoalReacher's parameters), sharing this one's prepared goals (the distances to each,
@@ -192,7 +226,8 @@ class GoalReacher:
         not depend on the settings, so comparing them on the same goals costs one search per
         goal. Returns the new policy."""
         params = dict(k=self.k, horizon=self.horizon, k_max=self.k_max, scale=self.scale,
-                      follow=self.follow, escape_radius=self.escape_radius,
+                      follow=self.follow, waypoints=self.waypoints,
+                      escape_radius=self.escape_radius,
                       escape_horizons=self.escape_horizons,
                       escape_samples=self.escape_samples, goal_check=self.goal_check,
                       cache=self.cache)
@@ -201,9 +236,16 @@ class GoalReacher:
             raise ValueError(f"variant takes GoalReacher's settings ({sorted(params)}); got "
                              f"{unknown}")
         params.update(changes)
-        new = GoalReacher(self.distance, self.transitions, **params)
+        same = params["waypoints"] == self.waypoints and params["scale"] is self.scale
+        # the same chain (its hops are computed once) unless the variant changes it
+        new = GoalReacher(self.distance_ if same else self.distance, self.transitions,
+                          **dict(params, waypoints=None) if same else params)
+        if not same:
+            return new
+        new.distance, new.waypoints = self.distance, self.waypoints
+        new.waypoints_ = self.waypoints_
         if self._sources is None:
-            self._sources = self.distance.sources(self.states_)
+            self._sources = self.distance_.sources(self.states_)
         new._sources, new._goals = self._sources, self._goals  # the same states, the same rows
         if new.horizon == self.horizon:  # and the same scores
             new._scores = self._scores
@@ -216,8 +258,10 @@ class GoalReacher:
             else ", scale=<array>")
         escape = ", escape_radius=" + ("None" if self.escape_radius is None
                                        else f"{self.escape_radius:g}")
-        return (f"k={self.k}{widen}, horizon={self.horizon}, follow={self.follow}{escape}"
-                f"{scale}")
+        way = f", waypoints={self.waypoints_}" if self.waypoints_ else (
+            ", waypoints=None" if self.waypoints is None else "")
+        return (f"k={self.k}{widen}, horizon={self.horizon}, follow={self.follow}{way}"
+                f"{escape}{scale}")
 
     def __repr__(self):
         return f"GoalReacher({self.distance!r}, {self.extra_repr()})"
@@ -255,7 +299,7 @@ class GoalReacher:
             d = self._goals[key]
         else:
             if self._sources is None:
-                self._sources = self.distance.sources(self.states_)
+                self._sources = self.distance_.sources(self.states_)
             d = self._goals[key] = self._sources.to(g[None])[:, 0]
         score = self._scores[key] = _window_min(d[self._next_row], self.horizon,
                                                 self._run_end)
@@ -475,7 +519,8 @@ class GoalReacher:
                     transitions=self.transitions._payload(), scale=tensors(self.scale_),
                     params_version=_PARAMS_VERSION,
                     params=dict(k=self.k, horizon=self.horizon, k_max=self.k_max,
-                                follow=self.follow, escape_radius=self.escape_radius,
+                                follow=self.follow, waypoints=self.waypoints,
+                                escape_radius=self.escape_radius,
                                 escape_horizons=(None if self.escape_horizons is None
                                                  else list(self._escape_h)),
                                 escape_samples=self.escape_samples, cache=self.cache))
@@ -509,10 +554,12 @@ class GoalReacher:
             params.setdefault("escape_radius", None)
         if version < 5:  # no path following before version 5
             params.setdefault("follow", False)
+        if version < 6:  # no waypoints before version 6
+            params.setdefault("waypoints", None)
         return cls(object_from_payload(data["distance"], device), tr, scale=scale, **params)
 
 
-_SAVED = ("k", "horizon", "k_max", "follow", "escape_radius", "escape_horizons",
+_SAVED = ("k", "horizon", "k_max", "follow", "waypoints", "escape_radius", "escape_horizons",
           "escape_samples", "cache")
 
 

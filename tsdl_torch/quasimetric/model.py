@@ -74,6 +74,11 @@ class QuasimetricDistance(nn.Module, Distance, LatentSpace):
         ``forward(x, y)``: states ``(..., state_dim)`` broadcastable -> ``(...)``.
     """
 
+    #: GoalReacher chains the network through 4096 waypoints by default: its long hops err
+    #: where its short ones do not (giant stitch's validation tasks: 92 % against 75 %;
+    #: docs/goals.md)
+    goal_waypoints = 4096
+
     def __init__(self, state_dim, head="iqe", latent_dim=256, hidden=256, n_layers=3,
                  component_size=8, reduction="maxmean", pool=512, exhaustive_targets=1024,
                  fourier=0, fourier_scale=1.0):
