@@ -221,7 +221,9 @@ class GoalJobConfig(DatasetJobConfig):
     # The policies are the library's defaults (GoalReacher(distance, transitions), chosen on
     # validation tasks); variants run with bench/goal_variants.py
     waypoints: int = _f(0, "chain the neural (and L2) distance through this many waypoints "
-                        "drawn from the dataset (tsdl_torch.WaypointDistance; 0: off)", low=0)
+                        "drawn from the dataset, for every policy (tsdl_torch.WaypointDistance; "
+                        "0: as the policy's defaults do: GoalReacher chains the network through "
+                        "4096 by itself)", low=0)
     waypoint_k: int = _f(default_of(WaypointDistance, "k"), "L2-nearest waypoints a state "
                          "hops to", low=1)
     record: int = _f(2, "trajectories per task drawn over the maze", low=0)
