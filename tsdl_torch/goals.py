@@ -147,8 +147,8 @@ class GoalReacher:
     """
 
     def __init__(self, distance, transitions, k=16, horizon=20, k_max=1024, scale="transitions",
-                 follow=True, waypoints="auto", escape_radius=5.0, escape_horizons=None, escape_samples=1024,
-                 goal_check=None, cache=8):
+                 follow=True, waypoints="auto", escape_radius=5.0, escape_horizons=None,
+                 escape_samples=1024, goal_check=None, cache=8):
         check_distance_and_batch(distance, transitions)
         self.distance, self.transitions = distance, transitions
         self.k = check_scalar(k, "k", numbers.Integral, low=1)
