@@ -131,3 +131,14 @@ def test_spread_waypoints_cover_thin_space_as_well_as_crowds():
     in_crowd = lambda w: (np.linalg.norm(w.waypoints_ - 0.5, axis=1) < 0.1).sum()  # noqa: E731
     assert 150 <= len(spread.waypoints_) <= 200
     assert in_crowd(spread) <= 3 and in_crowd(drawn) > 150
+
+
+def test_spread_waypoints_count_the_cells_of_many_dimensions():
+    # 40 features: the cells are counted by a hash of each row's cell, one per occupied cell
+    from tsdl_torch.waypoints import _one_per_cell
+    rng = np.random.default_rng(0)
+    Z = np.repeat(rng.normal(size=(300, 40)), 3, axis=0)
+    pick = _one_per_cell(Z, 500, np.random.default_rng(1))
+    # 300 distinct rows, each three times: at most 300 cells, and fine enough for 500 to
+    # part them all, one row of each
+    assert len(pick) == 300 and len(np.unique(pick // 3)) == 300
