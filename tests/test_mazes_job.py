@@ -96,6 +96,9 @@ def test_maze_job_end_to_end_and_resumes(tmp_path, monkeypatch):
     # its waypoints (all of this small dataset's states)
     assert rows[0]["settings"] == "k16 kmax1024 h20 esc5 follow"
     assert re.fullmatch(r"k16 kmax1024 h20 esc5 follow wp\d+", rows[2]["settings"])
+    # the string says what was asked, not the 720 states this small dataset could give
+    from tsdl_torch.jobs.goals import default_settings
+    assert rows[2]["settings"] == default_settings()["reacher", "neural"]
     assert rows[4]["settings"] == rows[6]["settings"] == (
         "256x2 T0.1 h1 fut0.7 rnd0.3 steps20")
     assert float(rows[4]["goal_seconds"]) == 0  # a network needs no goal's search

@@ -204,18 +204,9 @@ class GoalReacher:
         self._run = np.r_[0, np.cumsum(self._run_end[1:] != self._run_end[:-1])]
 
     def _chain(self, distance, transitions, waypoints):
-        """``distance``, or its chain through ``waypoints`` waypoints ("auto": the distance's
-        ``goal_waypoints``); a distance already chained stays as it is."""
-        if waypoints == "auto":
-            n = getattr(distance, "goal_waypoints", None)
-        elif waypoints is None:
-            n = None
-        else:
-            if isinstance(waypoints, (bool, np.bool_)):
-                raise ValueError(f"waypoints must be 'auto', an integer >= 2 or None; got "
-                                 f"{waypoints!r}")
-            n = check_scalar(waypoints, "waypoints", numbers.Integral, low=2)
-        if n is None or isinstance(distance, WaypointDistance):
+        """``distance``, or its chain through the waypoints the setting asks for."""
+        n = waypoint_count(distance, waypoints)
+        if n is None:
             return distance
         return WaypointDistance.from_transitions(distance, transitions, n, scale=self.scale_)
 
@@ -561,6 +552,24 @@ class GoalReacher:
 
 _SAVED = ("k", "horizon", "k_max", "follow", "waypoints", "escape_radius", "escape_horizons",
           "escape_samples", "cache")
+
+
+def waypoint_count(distance, waypoints):
+    """The waypoints GoalReacher's setting ``waypoints`` asks for ``distance`` (a Distance,
+    or its class): "auto" reads the distance's ``goal_waypoints``; None where nothing is
+    chained (the setting None, or a distance already chained)."""
+    if waypoints == "auto":
+        n = getattr(distance, "goal_waypoints", None)
+    elif waypoints is None:
+        n = None
+    else:
+        if isinstance(waypoints, (bool, np.bool_)):
+            raise ValueError(f"waypoints must be 'auto', an integer >= 2 or None; got "
+                             f"{waypoints!r}")
+        n = check_scalar(waypoints, "waypoints", numbers.Integral, low=2)
+    chained = isinstance(distance, WaypointDistance) or (
+        isinstance(distance, type) and issubclass(distance, WaypointDistance))
+    return None if chained else n
 
 
 def _search_scale(tr, scale):

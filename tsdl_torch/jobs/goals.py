@@ -24,13 +24,13 @@ from ..checkpoint import load
 from ..config import default_of
 from ..data import Transitions
 from ..distances import GraphDistance, L2Distance
-from ..goals import GoalReacher, evaluate_goals
+from ..goals import GoalReacher, evaluate_goals, waypoint_count
 from ..policy import GoalPolicy
+from ..quasimetric import QuasimetricDistance
 from ..waypoints import WaypointDistance
 from .config import GoalJobConfig
 from .datasets import (dataset_files, family, results_dir, results_root, run_folder,
                        saved_network, tag, variant_of)
-from ..quasimetric import QuasimetricDistance
 from .runlog import Run
 
 #: the key of a goals.csv row: the same dataset, policy and distance on the same episodes
@@ -133,8 +133,9 @@ def settings_of(policy):
              "esc-" if p.escape_radius is None else f"esc{p.escape_radius:g}"]
     if p.follow:
         parts.append("follow")
-    if getattr(p, "waypoints_", 0):
-        parts.append(f"wp{p.waypoints_}")
+    n = waypoint_count(p.distance, p.waypoints)  # asked for: the chain draws about as many
+    if n:
+        parts.append(f"wp{n}")
     if not (isinstance(p.scale, str) and p.scale == "transitions"):
         parts.append(f"scale{p.scale if p.scale is None or isinstance(p.scale, str) else '*'}")
     return " ".join(parts)
@@ -263,12 +264,11 @@ def default_settings():
     on the distance, which says how many waypoints it is chained through by default."""
     from types import SimpleNamespace
     reacher = {k: default_of(GoalReacher, k) for k in (
-        "k", "k_max", "horizon", "escape_radius", "scale", "follow")}
+        "k", "k_max", "horizon", "escape_radius", "scale", "follow", "waypoints")}
     network = _network_settings(GoalPolicy().settings)
     out = {}
     for name, kind in _DISTANCE_KINDS.items():
-        out["reacher", name] = settings_of(SimpleNamespace(
-            **reacher, waypoints_=kind.goal_waypoints or 0))
+        out["reacher", name] = settings_of(SimpleNamespace(**reacher, distance=kind))
         out["network", name] = network
     return out
 
