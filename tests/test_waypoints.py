@@ -142,3 +142,12 @@ def test_spread_waypoints_count_the_cells_of_many_dimensions():
     # 300 distinct rows, each three times: at most 300 cells, and fine enough for 500 to
     # part them all, one row of each
     assert len(pick) == 300 and len(np.unique(pick // 3)) == 300
+
+
+def test_the_cell_count_hash_counts_the_distinct_rows():
+    from tsdl_torch.waypoints import _cell_count
+    rng = np.random.default_rng(0)
+    for d, span in ((2, 5), (55, 3), (40, 10 ** 12)):  # small and huge cells (products wrap)
+        C = rng.integers(-span, span, size=(3000, d))
+        C = np.concatenate([C, C[rng.integers(0, 3000, 1000)]])  # and repeated rows
+        assert _cell_count(C) == len(np.unique(C, axis=0))

@@ -178,6 +178,14 @@ class _WaypointSources(SourceSet):
         return D
 
 
+def _cell_count(C):
+    """The distinct rows of the integer cells ``C`` (n, d), counted by one 64-bit hash a row
+    (wrapping products with fixed odd multipliers; a collision needs about 2^32 cells): a
+    row-wise unique in 55 dimensions took 3 s at 100k rows, 78 s for a bisection's 24."""
+    mult = np.random.default_rng(0).integers(1, 2 ** 62, size=C.shape[1]) | 1
+    return len(np.unique(C @ mult))
+
+
 def _one_per_cell(Z, n, rng):
     """Rows of ``Z``, one random row per occupied cell of a grid whose cell size (found by
     bisection on a sample of rows) makes about ``n`` cells occupied; at most ``n`` rows."""
@@ -187,18 +195,11 @@ def _one_per_cell(Z, n, rng):
     def cells(P, h):
         return np.floor((P - lo) / h).astype(np.int64)
 
-    # the bisection counts cells by one 64-bit hash a row (wrapping products): a row-wise
-    # unique in 55 dimensions took 3 s a round at 100k rows, 78 s for the 24 rounds
-    mult = np.random.default_rng(0).integers(1, 2 ** 62, size=Z.shape[1]) | 1
-
-    def count(P, h):
-        return len(np.unique(cells(P, h) @ mult))
-
     large = float(np.ptp(Z, axis=0).max()) or 1.0
     small = large * 1e-6
     for _ in range(24):  # the occupied cells of the sample fall as the cell size grows
         h = np.sqrt(small * large)
-        if count(sample, h) > n:
+        if _cell_count(cells(sample, h)) > n:
             small = h
         else:
             large = h

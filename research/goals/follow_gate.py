@@ -63,9 +63,9 @@ def main():
         t0 = time.perf_counter()
         r = evaluate_goals(pol, cfg.env, 1, a.seed, tasks=tasks)
         bands = " ".join(f"{b}: {100 * s:.0f}" for b, s in r.get("bands", {}).items())
-        print(f"{a.distance} seed {a.seed} gate {gate:g}: success {100 * r['success']:.0f} ({bands}); chosen sample "
-              f"{np.median(pol.offsets):.2f} steps away (median; 90th percentile "
-              f"{np.percentile(pol.offsets, 90):.2f}); the policy "
+        print(f"{a.distance} seed {a.seed} gate {gate:g}: success {100 * r['success']:.0f} "
+              f"({bands}); chosen sample {np.median(pol.offsets):.2f} steps away (median; "
+              f"90th percentile {np.percentile(pol.offsets, 90):.2f}); the policy "
               f"{1000 * r['policy_seconds_per_step']:.2f} ms a step; "
               f"{time.perf_counter() - t0:.0f} s",
               flush=True)
