@@ -735,3 +735,75 @@ def test_state_set_pairs_of_a_few_rows_in_any_order():
     q, t = np.array([150, 3, 150, 77, 3, 199]), np.array([0, 199, 5, 77, 3, 150])
     np.testing.assert_allclose(ss.pairs(q, t), P[q, t])
     assert ss.pairs(np.zeros(0, int), np.zeros(0, int)).shape == (0,)
+
+
+def test_a_search_budget_cuts_the_rows_and_the_pool_grows_back(monkeypatch):
+    from scipy.sparse.csgraph import dijkstra
+
+    from tsdl_torch.quasimetric import targets
+    monkeypatch.setattr(targets.numba, "get_num_threads", lambda: 1)  # chunks of 8 rows
+    batch = one_way_chain(400)
+    gd = T.GraphDistance(T.TSDLGraph.build(batch, 0.5))
+    kw = dict(holdout=0.0, k_local=4, eval_sources=40, eval_dests=8, eval_k=2)
+
+    def data(seconds):
+        rng = np.random.default_rng(0)
+        d = targets.PairData(gd, batch, rng, search_seconds=seconds, **kw)
+        d.refresh_pool(rng, 48)
+        return d, rng
+
+    free, _ = data(None)
+    roomy, _ = data(1e9)  # a budget that does not bind changes nothing
+    for key in ("val_src", "pool_src", "pool_rows"):
+        np.testing.assert_array_equal(getattr(free, key), getattr(roomy, key))
+    np.testing.assert_array_equal(free.splits["pairs"]["d"], roomy.splits["pairs"]["d"])
+
+    class Clock:  # every chunk of rows takes a second
+        now = 0.0
+
+        def perf_counter(self):
+            self.now += 1.0
+            return self.now
+
+    monkeypatch.setattr(targets, "time", Clock())
+    cut, rng = data(0.5)
+    assert len(cut.val_src) == 16 and len(cut.pool_src) == 16  # at least 16 rows each
+    assert np.all(np.diff(cut.val_src) > 0) and np.isin(cut.val_src, free.val_src).all()
+    # the kept sources are spread over the ids, not the lowest ones
+    assert cut.val_src.max() > np.sort(free.val_src)[20]
+    D = dijkstra(gd.graph.adjacency_, directed=True, indices=cut.pool_src)[:, cut.train_nodes]
+    np.testing.assert_allclose(cut.pool_rows, D)
+    cut.refresh_pool(rng, 48, 20)  # grows by the refresh's count, up to the pool's size
+    assert len(cut.pool_src) == 36 and cut.pool_rows.shape[0] == 36 == len(cut.pool_cand)
+    cut.refresh_pool(rng, 48, 20)
+    assert len(cut.pool_src) == 48
+    cut.refresh_pool(rng, 48, 20)  # then replaces
+    assert len(cut.pool_src) == 48
+
+
+def test_refreshes_wait_while_they_exceed_their_share_of_the_loop(clocked, monkeypatch):
+    from tsdl_torch.quasimetric import Trainer, TrainConfig
+    clock, batch, gd, m = clocked
+    cfg = TrainConfig(steps=40, time_limit=1e6, search_share=0.25, refresh_every=2,
+                      refresh_count=2, evaluate=False, **_SMALL)
+    trainer = Trainer(m, gd, batch, cfg)
+    refresh, calls = trainer.data.refresh_pool, []
+
+    def slow_refresh(*args):  # a refresh costs 2 s of the clock, a step 1 s
+        calls.append(trainer.step_)
+        clock.now += 2.0
+        return refresh(*args)
+
+    step = trainer.loss
+
+    def timed_loss():
+        clock.now += 1.0
+        return step()
+
+    monkeypatch.setattr(trainer.data, "refresh_pool", slow_refresh)
+    monkeypatch.setattr(trainer, "loss", timed_loss)
+    trainer.fit()
+    # unlimited, 19 refreshes would run (steps 2, 4, ... 38); the share holds them to about a
+    # quarter of the loop's time: 7
+    assert 5 <= len(calls) <= 8
+    assert trainer._refresh_seconds <= 0.25 * (clock.now - trainer._loop_t0) + 2.0

@@ -14,26 +14,34 @@ the case the landmark extension approximates). Ground truth for both is the full
 """
 from __future__ import annotations
 
+import time
+
 import numba
 import numpy as np
 
 from .._search import bounded_knn, multi_source_rows
 
 
-def _rows(gd, sources, cols=None, reverse=False):
+def _rows(gd, sources, cols=None, reverse=False, seconds=None, least=1):
     """Shortest-path distances from the nodes ``sources`` to the nodes ``cols`` (default: all),
     float32; ``reverse``: on the reversed graph, the distances *to* the sources. The search
     kernel, a chunk of rows at a time: on giant stitch's graph (1M nodes, 17M edges, one
-    thread) a row takes 0.28 s against 0.44 s with scipy's dijkstra."""
+    thread) a row takes 0.28 s against 0.44 s with scipy's dijkstra; on puzzle-3x3's (1M
+    nodes, 34M edges) 0.85 s. ``seconds``: stop after the chunk that passes this many seconds
+    once ``least`` rows are done; the rows of that prefix of ``sources`` are returned."""
     csr = gd._csr_reversed() if reverse else gd._csr
     src = np.asarray(sources, np.int64).reshape(-1)
     cols = np.arange(gd.graph.n_nodes) if cols is None else np.asarray(cols, np.int64)
     out = np.empty((len(src), len(cols)), np.float32)
     chunk = 8 * numba.get_num_threads()
+    t0 = time.perf_counter()
     for a in range(0, len(src), chunk):
         s = src[a:a + chunk]
         out[a:a + len(s)] = multi_source_rows(*csr, np.arange(len(s) + 1), s, np.zeros(len(s)),
                                               cols, 4 * numba.get_num_threads())
+        done = a + len(s)
+        if seconds is not None and done >= least and time.perf_counter() - t0 > seconds:
+            return out[:done]
     return out
 
 
@@ -56,8 +64,11 @@ class PairData:
     """Node splits, the local table, the global source pool and the fixed evaluation sets."""
 
     def __init__(self, gd, transitions, rng, *, holdout, k_local, eval_sources, eval_dests,
-                 eval_k, n_candidates=128, evaluate=True, reverse=False):
+                 eval_k, n_candidates=128, evaluate=True, reverse=False, search_seconds=None):
         g = gd.graph
+        # the seconds the evaluation rows and the first pool's rows may take (half each; None:
+        # all they need): on a slow graph they would otherwise eat a time-limited fit
+        self.search_seconds = search_seconds
         self.reverse = reverse
         self._tree, self.n_candidates = None, n_candidates
         self.gd, self.n = gd, g.n_nodes
@@ -107,7 +118,10 @@ class PairData:
         size = min(size, len(self.train_src))
         if count is None or count >= size:
             self.pool_src = rng.choice(self.train_src, size, replace=False)
-            self.pool_rows = self.rows_for(self.pool_src)
+            budget = None if self.search_seconds is None else self.search_seconds / 2
+            self.pool_rows = _rows(self.gd, self.pool_src, self.train_nodes, seconds=budget,
+                                   least=min(size, 16))
+            self.pool_src = self.pool_src[:len(self.pool_rows)]  # the rows the budget allowed
             self.pool_cand = self.candidates_for(self.pool_src)
             if self.reverse:
                 self.pool_dst = rng.choice(self.train_nodes, size, replace=False)
@@ -115,9 +129,15 @@ class PairData:
             return
         slots = rng.choice(size, count, replace=False)
         new = rng.choice(self.train_src, count, replace=False)
-        self.pool_src[slots] = new
-        self.pool_rows[slots] = self.rows_for(new)
-        self.pool_cand[slots] = self.candidates_for(new)
+        if len(self.pool_src) < size:  # a pool cut short by the budget grows to its size
+            new = new[:size - len(self.pool_src)]
+            self.pool_src = np.concatenate([self.pool_src, new])
+            self.pool_rows = np.concatenate([self.pool_rows, self.rows_for(new)])
+            self.pool_cand = np.concatenate([self.pool_cand, self.candidates_for(new)])
+        else:
+            self.pool_src[slots] = new
+            self.pool_rows[slots] = self.rows_for(new)
+            self.pool_cand[slots] = self.candidates_for(new)
         if self.reverse:
             new = rng.choice(self.train_nodes, count, replace=False)
             self.pool_dst[slots] = new
@@ -174,7 +194,14 @@ class PairData:
     # -- evaluation sets ---------------------------------------------------------------------------
     def _eval_sets(self, rng, n_dst, k):
         self.splits = {}
-        val_rows = _rows(self.gd, self.val_src)
+        if self.search_seconds is None:
+            val_rows = _rows(self.gd, self.val_src)
+        else:  # each split's rows get a quarter of the budget, in an order unrelated to the ids
+            order = np.argsort((self.val_src * 2654435761) % (1 << 32), kind="stable")
+            val_rows = _rows(self.gd, self.val_src[order], seconds=self.search_seconds / 4,
+                             least=min(16, len(order)))
+            keep = np.argsort(order[:len(val_rows)], kind="stable")
+            self.val_src, val_rows = self.val_src[order[keep]], val_rows[keep]
         self.splits["pairs"] = self._split(rng, self.val_src, val_rows, self.train_nodes, n_dst,
                                            ~self.held)
         held_nodes = np.flatnonzero(self.held)

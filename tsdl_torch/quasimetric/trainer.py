@@ -65,6 +65,16 @@ class TrainConfig:
     refresh_every: int = _f(50, "steps between partial refreshes of the global source pool",
                             low=1)
     refresh_count: int = _f(32, "pool sources replaced at each refresh", low=1)
+    search_share: Optional[float] = _f(0.25, "with a time_limit, the share of it that the "
+                                       "searches for rows may take at the start: the "
+                                       "evaluation splits' rows and the first pool's get half "
+                                       "each, and sources past it are dropped (the pool grows "
+                                       "back at its refreshes); and the share of the training "
+                                       "loop's time its refreshes may take (one waits while "
+                                       "they have taken more). A row costs 0.28 s on a 1M-state "
+                                       "maze graph, where it does not bind, and 0.85-2.2 s on "
+                                       "puzzle-3x3's, where the rows took the whole budget. "
+                                       "None: no cap", low=0, low_open=True, high=1.0)
     table: bool = _f(False, "after the encoder, fit a StateTable: a free latent per training "
                      "state with an IQE head of its own. A pair of two training states is then "
                      "measured by the table, any other pair by the encoder. Costs table_dim x 2 "
@@ -223,7 +233,8 @@ class Trainer:
                              holdout=cfg.holdout if cfg.evaluate else 0.0, k_local=cfg.k_local,
                              evaluate=cfg.evaluate, eval_sources=cfg.eval_sources,
                              eval_dests=cfg.eval_dests, eval_k=cfg.eval_k,
-                             n_candidates=cfg.n_candidates, reverse=cfg.reverse_pairs)
+                             n_candidates=cfg.n_candidates, reverse=cfg.reverse_pairs,
+                             search_seconds=self._search_budget())
         self.states = torch.as_tensor(graph_distance.graph.states_, dtype=torch.float32,
                                       device=model.device)
         self.optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.lr,
@@ -236,6 +247,22 @@ class Trainer:
         self.history_, self.step_, self.stage_step_, self.stage_ = [], 0, 0, "encoder"
         self.d_hi = None
         self._table_optimizer = None
+        self._refresh_seconds, self._loop_t0 = 0.0, None  # the refreshes' share of the loop
+
+    def _search_budget(self):
+        cfg = self.cfg
+        if cfg.time_limit is None or cfg.search_share is None:
+            return None
+        return cfg.time_limit * cfg.search_share
+
+    def _may_refresh(self):
+        """Whether the refreshes so far leave room for another under ``search_share``."""
+        now = time.perf_counter()
+        if self._loop_t0 is None:
+            self._loop_t0 = now
+        if self._search_budget() is None:
+            return True
+        return self._refresh_seconds <= self.cfg.search_share * (now - self._loop_t0)
 
     # -- state ---------------------------------------------------------------------------------
     def _start(self):
@@ -353,8 +380,11 @@ class Trainer:
         if self.d_hi is None:
             self._start()
         cfg = self.cfg
-        if self.step_ > 0 and self.step_ % cfg.refresh_every == 0:
+        due = self.step_ > 0 and self.step_ % cfg.refresh_every == 0
+        if self._may_refresh() and due:
+            t = time.perf_counter()
             self.data.refresh_pool(self.rng, cfg.source_pool, cfg.refresh_count)
+            self._refresh_seconds += time.perf_counter() - t
         loss = self.loss()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
