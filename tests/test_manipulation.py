@@ -300,9 +300,33 @@ def test_a_cube_validation_task_resets_the_env_to_it():
     u.set_state(qpos, qvel)
     ob, _, _, _, info = env.step(np.zeros(5))
     assert not info["success"] and not M.success(CUBE, ob[None], goal_ob)[0]
-    with pytest.raises(ValueError, match="success is known for the cube and puzzle "
-                                         "environments; got 'scene-v0'"):
-        M.success(SCENE, ob[None], goal_ob)
+    env.close()
+
+
+def test_scene_success_reads_the_cube_buttons_drawer_and_window_as_the_env_does():
+    task, env, ob, info = reset_to_a_validation_task(SCENE, 5)
+    u, goal_ob = env.unwrapped, info["goal"]
+    ob, _, _, _, info = env.step(np.zeros(5))
+    assert M.success(SCENE, ob[None], goal_ob)[0] == info["success"] is False
+
+    def put(cube=(0, 0, 0), drawer=0.0, window=0.0, buttons=None):
+        """The scene set to the task's goal, off by the given offsets, then one step."""
+        u._cur_button_states = np.array(task["goal"]["button_states"] if buttons is None
+                                        else buttons)
+        u._data.joint("object_joint_0").qpos[:3] = task["goal"]["block_xyzs"][0] + cube
+        u._data.joint("drawer_slide").qpos[0] = task["goal"]["drawer_pos"] + drawer
+        u._data.joint("window_slide").qpos[0] = task["goal"]["window_pos"] + window
+        u._data.qvel[:] = 0
+        ob, _, _, _, info = env.step(np.zeros(5))
+        return bool(M.success(SCENE, ob[None], goal_ob)[0]), info["success"]
+
+    assert put() == (True, True)
+    assert put(cube=(0.03, 0, 0), drawer=0.02, window=-0.02) == (True, True)
+    assert put(drawer=0.06) == (False, False)
+    assert put(window=-0.06) == (False, False)
+    assert put(cube=(0.06, 0, 0)) == (False, False)
+    flipped = 1 - np.asarray(task["goal"]["button_states"])
+    assert put(buttons=flipped) == (False, False)
     env.close()
 
 

@@ -420,16 +420,24 @@ def object_xy(env_name):
     return lambda X: (np.asarray(X)[:, _EFFECTOR] / _XYZ_SCALE + _CENTER)[:, :2]
 
 
+# scene's observation after the arm's features: the cube (9), two buttons (state one-hot,
+# position, velocity: 4 each), the drawer's slide x 18 and velocity, the window's x 15 and
+# velocity (SceneEnv.compute_observation)
+_SCENE_CUBE, _SCENE_BUTTONS = slice(19, 22), 28
+_SCENE_SLIDES = {36: 18.0, 38: 15.0}  # column: scale (drawer, window)
+
+
 def success(env_name, X, goal):
-    """The environment's success test of each row of ``X`` against one goal observation: every
-    cube within 4 cm of its place in the goal (the cube sets), every button as in the goal (the
-    puzzles), as ``CubeEnv`` and ``PuzzleEnv`` score ``info["success"]``.
+    """The environment's success test of each row of ``X`` against one goal observation, as
+    ``CubeEnv``, ``PuzzleEnv`` and ``SceneEnv`` score ``info["success"]``: every cube within
+    4 cm of its place in the goal (the cube sets); every button as in the goal (the puzzles);
+    in scene the cube within 4 cm, both buttons as in the goal, and the drawer and the window
+    within 4 cm of their slides' places (read back from the observation's scaled joints).
 
     Shape:
         X: (n, d), goal: (d,) -> (n,) bool
 
-    Raises ``ValueError`` for scene (its test reads the drawer's and window's joints, which
-    the observation holds only scaled) and for unknown environments.
+    Raises ``ValueError`` for unknown environments.
     """
     env = _check_env_name(env_name)
     goal = check_states(np.asarray(goal, np.float64).reshape(1, -1), "goal")
@@ -438,7 +446,14 @@ def success(env_name, X, goal):
     if _FAMILY[env] == "cube":
         P, Q = cube_positions(env, X), cube_positions(env, goal)
         return (np.linalg.norm(P - Q, axis=-1) <= _CUBE).all(axis=1)
-    raise ValueError(f"success is known for the cube and puzzle environments; got {env_name!r}")
+    X = check_states(X, "X", dim=40)
+    goal = check_states(goal, "goal", dim=40)
+    ok = np.linalg.norm(X[:, _SCENE_CUBE] - goal[:, _SCENE_CUBE], axis=1) / _XYZ_SCALE <= _CUBE
+    for b in (_SCENE_BUTTONS, _SCENE_BUTTONS + 4):  # the state one-hot's larger entry
+        ok &= (X[:, b + 1] > X[:, b]) == (goal[:, b + 1] > goal[:, b])
+    for col, scale in _SCENE_SLIDES.items():
+        ok &= np.abs(X[:, col] - goal[:, col]) / scale <= _CUBE
+    return ok
 
 
 # --------------------------------------------------------------------------------------------

@@ -248,10 +248,8 @@ class Manipulation(Family):
         many of the states that stand for the goal pass its success test. ``exact``: the
         graph's ``k_landmark`` landmarks (the nearest nodes in its units); ``neural``: the
         ``k_landmark`` dataset states the network puts nearest to the goal (of at most 200,000
-        drawn); ``dataset``: all dataset states. None for scene (no success test here)."""
+        drawn); ``dataset``: all dataset states."""
         from .. import manipulation
-        if manipulation._FAMILY[cfg.env] == "scene":
-            return None
         tasks = {f"task{i + 1}": t for i, t in enumerate(manipulation.task_infos(cfg.env))}
         val = self.validation_tasks(cfg.env, 20, cfg.pair_seed)
         goals = _goal_observations(cfg.env, list(tasks.values()) + val, cfg.pair_seed)
