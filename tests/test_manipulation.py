@@ -370,3 +370,18 @@ def test_validation_tasks_bad_arguments():
     with pytest.raises(ValueError, match="env_name must be one of"):
         M.validation_tasks("cube-huge-v0", 3)
 
+
+
+def test_a_goal_observation_is_the_same_in_two_runs_of_one_seed():
+    """OGBench settles a goal's scene with two samples of a fresh, unseeded action space; the
+    evaluation seeds them, so a seed gives the same goal (the arm's pose included)."""
+    class Still:
+        def act(self, obs, goal):
+            return np.zeros(5)
+
+    def goal(seed):
+        out = T.evaluate_goals(Still(), PUZZLE, 1, seed=seed, tasks=(2,), record=1)
+        return out["trajectories"][2][0][1]
+
+    np.testing.assert_array_equal(goal(3), goal(3))
+    assert np.abs(goal(3)[:19] - goal(4)[:19]).max() > 1e-3  # the arm's pose is drawn

@@ -651,6 +651,23 @@ def _task_list(tasks, num_tasks):
     return [(int(t), dict(task_id=int(t)), None) for t in tasks], True
 
 
+def seed_action_space(env, seed):
+    """Seed ``env``'s action space, and pin it where the env makes a new one at each access.
+
+    OGBench's manipulation envs build a fresh, unseeded ``Box`` whenever ``action_space`` is
+    read, and settle each goal's scene with two steps of ``action_space.sample()`` before they
+    record the goal observation; so with ``reset(seed=...)`` alone the goal's arm pose, and
+    every distance to it, differed from run to run. One seeded ``Box`` is set on the instance's
+    class (a subclass made for it) in place of the property."""
+    u = env.unwrapped
+    space = u.action_space
+    space.seed(int(seed))
+    cls = type(u)
+    if isinstance(getattr(cls, "action_space", None), property):
+        u.__class__ = type(cls.__name__, (cls,), {"action_space": space,
+                                                  "__module__": cls.__module__})
+
+
 def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 2, 3, 4, 5),
                    progress=False, record=0):
     """OGBench's goal-reaching evaluation of ``policy`` (anything with ``act(obs, goal)``; a
@@ -662,8 +679,9 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
     ``i`` (``env.reset(options=dict(task_id=i))``: OGBench's protocol, the published numbers)
     or a ``task_info`` dict (``env.reset(options=dict(task_info=...))``): the validation tasks
     of :func:`tsdl_torch.mazes.validation_tasks`, on which settings are chosen. ``seed`` seeds
-    the first reset and numpy's global generator too, since OGBench draws the reset noise from
-    it; the caller's global state is restored afterwards.
+    the first reset, the action space's generator (the manipulation envs draw two random
+    actions to settle a goal's scene) and numpy's global generator, since OGBench draws the
+    reset noise from it; the caller's global state is restored afterwards.
 
     Returns
     -------
@@ -712,6 +730,8 @@ def evaluate_goals(policy, env_name, episodes_per_task=50, seed=0, *, tasks=(1, 
             wins, steps_to = [], []
             for ep in range(episodes_per_task):
                 kw = dict(seed=seed) if first else {}
+                if first:
+                    seed_action_space(env, seed)
                 first = False
                 obs, info = env.reset(options=options, **kw)
                 t_act = time.perf_counter()

@@ -313,11 +313,13 @@ def _goal_observations(env_name, tasks, seed):
     import gymnasium
 
     from .._extras import require
+    from ..goals import seed_action_space
     require("ogbench", "the goal observations")
     env = gymnasium.make(env_name)
     try:
         out = []
         for i, t in enumerate(tasks):
+            seed_action_space(env, seed + i)  # its samples settle the goal's scene
             _, info = env.reset(seed=seed + i, options=dict(task_info=t))
             out.append(np.asarray(info["goal"], np.float64))
     finally:
