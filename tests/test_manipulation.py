@@ -371,7 +371,6 @@ def test_validation_tasks_bad_arguments():
         M.validation_tasks("cube-huge-v0", 3)
 
 
-
 def test_a_goal_observation_is_the_same_in_two_runs_of_one_seed():
     """OGBench settles a goal's scene with two samples of a fresh, unseeded action space; the
     evaluation seeds them, so a seed gives the same goal (the arm's pose included)."""

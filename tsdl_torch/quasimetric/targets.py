@@ -127,6 +127,7 @@ class PairData:
                 self.pool_dst = rng.choice(self.train_nodes, size, replace=False)
                 self.pool_cols = self.cols_for(self.pool_dst)
             return
+        # both draws in either case: a pool the budget never cut draws what it drew before
         slots = rng.choice(size, count, replace=False)
         new = rng.choice(self.train_src, count, replace=False)
         if len(self.pool_src) < size:  # a pool cut short by the budget grows to its size

@@ -257,12 +257,10 @@ class Trainer:
 
     def _may_refresh(self):
         """Whether the refreshes so far leave room for another under ``search_share``."""
-        now = time.perf_counter()
-        if self._loop_t0 is None:
-            self._loop_t0 = now
         if self._search_budget() is None:
             return True
-        return self._refresh_seconds <= self.cfg.search_share * (now - self._loop_t0)
+        elapsed = time.perf_counter() - self._loop_t0
+        return self._refresh_seconds <= self.cfg.search_share * elapsed
 
     # -- state ---------------------------------------------------------------------------------
     def _start(self):
@@ -380,8 +378,9 @@ class Trainer:
         if self.d_hi is None:
             self._start()
         cfg = self.cfg
-        due = self.step_ > 0 and self.step_ % cfg.refresh_every == 0
-        if self._may_refresh() and due:
+        if self._loop_t0 is None:  # the loop's first step: its refreshes' share counts from here
+            self._loop_t0 = time.perf_counter()
+        if self.step_ > 0 and self.step_ % cfg.refresh_every == 0 and self._may_refresh():
             t = time.perf_counter()
             self.data.refresh_pool(self.rng, cfg.source_pool, cfg.refresh_count)
             self._refresh_seconds += time.perf_counter() - t
